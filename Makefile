@@ -1,0 +1,47 @@
+# lsf: set-up from nothing, tests, the main job, benchmarks.
+# Every target installs what is missing first and is a no-op the second time.
+SHELL := /bin/bash
+VENV := .venv
+PY := $(VENV)/bin/python
+LSF := $(VENV)/bin/lsf
+STAMP := $(VENV)/.installed
+APT_PKGS := libode-dev python3-pyode python3-venv gcc
+SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+SEED ?= 0
+JOBS ?= $(shell nproc)
+
+.PHONY: setup system test lint run bench plot clean
+
+setup: $(STAMP)
+
+# Debian's ODE 0.16 (double precision) and PyODE, built for Debian's /usr/bin/python3.
+system:
+	@missing=""; for p in $(APT_PKGS); do \
+	  dpkg-query -W -f='$${Status}' $$p 2>/dev/null | grep -q "install ok installed" || missing="$$missing $$p"; \
+	done; \
+	if [ -n "$$missing" ]; then \
+	  echo "installing:$$missing"; \
+	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
+	fi
+
+# A venv of Debian's Python that sees python3-pyode; the rest pinned from PyPI.
+$(STAMP): requirements.txt pyproject.toml | system
+	@[ -x $(PY) ] || /usr/bin/python3 -m venv --system-site-packages $(VENV)
+	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
+	@$(PY) -c "import ode, numpy, scipy, h5py, click, matplotlib" && touch $@
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+lint: $(STAMP)
+	$(VENV)/bin/ruff check .
+
+run: $(STAMP)
+	$(LSF) run crawl --ls scratch --dof 3 --episodes 300 --seed $(SEED) --out runs/crawl-scratch-3dof-s$(SEED).h5
+
+bench: $(STAMP)
+	$(LSF) bench sim --json --out bench/results/sim.json
+
+clean:
+	rm -rf bench/build .pytest_cache .ruff_cache

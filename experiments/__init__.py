@@ -1,0 +1,1 @@
+"""Experiment runner: configs, runs, HDF5 records, checkpoints, plots."""

@@ -1,0 +1,1 @@
+"""LS fusion: the engine, the learning strategies and the learners they wrap."""

@@ -1,0 +1,1 @@
+"""One module per learning strategy: scratch, accel, freeing, planning, hierarchy."""

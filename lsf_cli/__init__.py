@@ -1,0 +1,1 @@
+"""The `lsf` command line."""

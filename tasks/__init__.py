@@ -1,0 +1,1 @@
+"""Tasks: start pose, per-step reward and termination (crawl, turn-left, turn-right, maze)."""
