@@ -178,6 +178,7 @@ class Simulator:
         self._filter_zi: np.ndarray | None = None
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark = np.zeros(self.n_links, dtype=bool)
+        self._taus = [0.0] * self.n_joints
 
     # ---------------------------------------------------------------- building
     def _build(self) -> _World:
@@ -320,22 +321,26 @@ class Simulator:
             raise RuntimeError("Simulator.reset() must be called before step_control()")
         pd = self.model.pd
         kp, kd, tau_max = pd.kp, pd.kd, pd.tau_max
-        loop = tuple(zip(self._pd_loop, map(float, q_target), strict=True))
-        collide, near, step, empty = self._space_collide, self._near, self._world_step, self._group_empty
+        loop = tuple(
+            (i, angle, rate, add, float(t))
+            for i, ((angle, rate, add), t) in enumerate(zip(self._pd_loop, q_target, strict=True))
+        )
+        collide, near = self._space_collide, self._near
+        step, empty = self._world_step, self._group_empty
         dt = self.dt
         log = self._touch_log
-        rate = 0.0
+        taus = self._taus
         for _ in range(n_steps):
             self._touch_mask = 0
             collide(None, near)
-            for (angle, angle_rate, add_torque), target in loop:
-                rate = angle_rate()
-                tau = kp * (target - angle()) - kd * rate
+            for i, angle, angle_rate, add_torque, target in loop:
+                tau = kp * (target - angle()) - kd * angle_rate()
                 if tau > tau_max:
                     tau = tau_max
                 elif tau < -tau_max:
                     tau = -tau_max
                 add_torque(tau)
+                taus[i] = tau
             step(dt)
             empty()
             log.append(self._touch_mask)
@@ -343,7 +348,13 @@ class Simulator:
                 on_step()
         self.physics_steps += n_steps
         self.time = self.physics_steps * dt
+        if len(log) > 100_000:
+            self.update_contact_filter()
         self._check_divergence()
+
+    def last_torques(self) -> np.ndarray:
+        """The 17 PD torques applied in the last physics step (clipped to ±tau_max)."""
+        return np.array(self._taus)
 
     def _check_divergence(self) -> None:
         w = self._w
