@@ -9,6 +9,7 @@ callback, thanks to category/collide bits), the explicit PD torque on every join
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
@@ -173,6 +174,7 @@ class Simulator:
         self.time = 0.0
         self.physics_steps = 0
         self.contact_points = 0  # contact points created, summed over physics steps
+        self.ode_seconds = 0.0  # wall time spent inside the world step function
         self._touch_mask = 0
         self._touch_log: list[int] = []
         self._filter_zi: np.ndarray | None = None
@@ -256,6 +258,7 @@ class Simulator:
         self.time = 0.0
         self.physics_steps = 0
         self.contact_points = 0
+        self.ode_seconds = 0.0
         self._filter_zi = None
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark[:] = False
@@ -330,6 +333,8 @@ class Simulator:
         dt = self.dt
         log = self._touch_log
         taus = self._taus
+        clock = time.perf_counter
+        ode_s = 0.0
         for _ in range(n_steps):
             self._touch_mask = 0
             collide(None, near)
@@ -341,13 +346,16 @@ class Simulator:
                     tau = -tau_max
                 add_torque(tau)
                 taus[i] = tau
+            t0 = clock()
             step(dt)
+            ode_s += clock() - t0
             empty()
             log.append(self._touch_mask)
             if on_step is not None:
                 on_step()
         self.physics_steps += n_steps
         self.time = self.physics_steps * dt
+        self.ode_seconds += ode_s
         if len(log) > 100_000:
             self.update_contact_filter()
         self._check_divergence()

@@ -1,0 +1,98 @@
+"""The task protocol: start pose, per-physics-step reward, per-action penalties, termination.
+
+A task is driven by the action executor (lsf.learners.dcob): ``start(sim)`` once per episode,
+``begin_action(sim)`` at every action start, ``on_step`` after every physics step (bound to the
+simulator by ``start``), ``end_action(sim)`` at every action end (returns the reward summed over
+the action), and ``done(sim, t, sum_r)`` at action boundaries.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+from robot.model import BASE, HEAD
+from robot.sim import Simulator
+
+CRAWL_REWARDS = ("cr2", "cr")
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """Episode rules shared by the primitive tasks (paper §4.1, algorithms.md §7, A17)."""
+
+    start_pose: str = "lying"  # [P] every task starts lying face-down and stationary
+    max_time: float = 20.0  # [P] episode ends if t > 20 s ...
+    min_return: float = -40.0  # [P] ... or the sum of rewards < -40
+    #: [D] A17: with the lying start, fall = base contact (-4), head contact -0.1, each at most
+    #: once per action ("lying", SkyAI's turning rule). "standing": SkyAI's crawl rule (-4 for base
+    #: or head), for the standing start.
+    fall_rule: str = "lying"
+    fall_penalty: float = -4.0  # [S]
+    head_penalty: float = -0.1  # [S]
+    #: [D] SkyAI cr2 (speed in the head direction − |ωz|, the lying-start crawl); "cr" selectable
+    crawl_reward: str = "cr2"
+
+    def __post_init__(self) -> None:
+        if self.fall_rule not in ("lying", "standing"):
+            raise ValueError(f"fall_rule={self.fall_rule!r} is unknown; use 'lying' or 'standing'")
+        if self.crawl_reward not in CRAWL_REWARDS:
+            raise ValueError(
+                f"crawl_reward={self.crawl_reward!r} is unknown; use one of: "
+                + ", ".join(CRAWL_REWARDS)
+            )
+        if not self.max_time > 0:
+            raise ValueError(f"max_time={self.max_time!r} must be positive")
+
+
+@dataclass
+class Task:
+    """Base class of the primitive tasks; subclasses define ``step_reward``."""
+
+    config: TaskConfig = field(default_factory=TaskConfig)
+    name: str = "task"
+    category: str = "locomotion"
+    subtask_category: str | None = None
+
+    def __post_init__(self) -> None:
+        self._sum_action = 0.0
+        self.sum_r = 0.0
+
+    # ----------------------------------------------------------------- episode
+    def start(self, sim: Simulator) -> None:
+        sim.reset(self.config.start_pose)
+        self.sum_r = 0.0
+        self._sum_action = 0.0
+        self.on_step = self.make_step_reward(sim)
+
+    def make_step_reward(self, sim: Simulator):  # noqa: ANN201 - returns a zero-arg callable
+        """A closure called after every physics step that accumulates the step reward."""
+        raise NotImplementedError
+
+    # ----------------------------------------------------------------- actions
+    def begin_action(self, sim: Simulator) -> None:
+        self._sum_action = 0.0
+        sim.mark_contacts()  # the fall penalties are re-armed at every action start
+
+    def add(self, r: float) -> None:
+        self._sum_action += r
+
+    def end_action(self, sim: Simulator) -> float:
+        """Reward summed over the action, per-action penalties included."""
+        touched = sim.touched_since_mark()
+        cfg = self.config
+        if cfg.fall_rule == "lying":
+            if touched[BASE]:
+                self._sum_action += cfg.fall_penalty
+            if touched[HEAD]:
+                self._sum_action += cfg.head_penalty
+        elif touched[BASE] or touched[HEAD]:
+            self._sum_action += cfg.fall_penalty
+        r = self._sum_action
+        self.sum_r += r
+        self._sum_action = 0.0
+        return r
+
+    def done(self, sim: Simulator) -> tuple[bool, bool]:
+        """(episode over, terminal goal reached) at an action boundary [P §4.1]."""
+        over = sim.time > self.config.max_time or self.sum_r < self.config.min_return
+        return over, False

@@ -1,0 +1,40 @@
+"""Crawling: move forward (in the head direction) as fast as possible [P §4.1].
+
+Rewards are emitted per 0.2 ms physics step, not multiplied by dt (humanoid-model.md §5.1):
+- "cr2" (SkyAI task_cr2, the default): r = 0.01 (vx R02 + vy R12) - 0.001 |wz|, i.e. the speed
+  along the floor projection of the body z axis (the head direction) minus a yaw-rate term;
+- "cr" (SkyAI MMoveForwardTask): r = 0.01 vx - 0.1 vy^2.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from robot.model import BASE
+from robot.sim import Simulator
+from tasks.base import Task
+
+
+@dataclass
+class Crawl(Task):
+    name: str = "crawl"
+
+    def make_step_reward(self, sim: Simulator) -> Callable[[], None]:
+        body = sim.bodies[BASE]
+        lin, ang, rot = body.getLinearVel, body.getAngularVel, body.getRotation
+        task = self
+        if self.config.crawl_reward == "cr2":
+
+            def on_step() -> None:
+                v = lin()
+                r = rot()
+                task._sum_action += 0.01 * (v[0] * r[2] + v[1] * r[5]) - 0.001 * abs(ang()[2])
+
+        else:
+
+            def on_step() -> None:
+                v = lin()
+                task._sum_action += 0.01 * v[0] - 0.1 * v[1] * v[1]
+
+        return on_step
