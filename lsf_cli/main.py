@@ -4,11 +4,15 @@ from __future__ import annotations
 
 import json
 import math
+import sys
+from pathlib import Path
 
 import click
 
+from experiments.config import PRESETS, PhysicsConfig, preset
 from robot.dof import all_configs
 from robot.model import HEAD, HUMANOID
+from robot.sim import STEP_FUNCTIONS
 
 
 class UsageError(click.UsageError):
@@ -77,6 +81,59 @@ def robot_info(as_json: bool) -> None:
         axis = "xyz"[j["axis"].index(1.0)]
         click.echo(f"  J{i:<2} {j['name']:<18} axis {axis}  {lim}")
     click.echo("DoF configurations: " + ", ".join(c["name"] for c in facts["dof_configs"]))
+
+
+from lsf_cli.bench import bench  # noqa: E402
+
+cli.add_command(bench)
+
+
+TASK_CHOICES = ("crawl", "turn-left", "turn-right")
+
+
+@cli.command("run")
+@click.argument("task", metavar="TASK")
+@click.option("--ls", "ls", default="scratch", show_default=True,
+              help="Learning strategy of the single-LS agent (scratch).")
+@click.option("--dof", type=int, default=3, show_default=True,
+              help="DoF configuration of the single-LS agent: 3, 4, 5, 6 or 7.")
+@click.option("--episodes", type=int, default=None, help="Episodes to run (preset's default).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed (>= 0).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Run file (HDF5); default runs/TASK-LS-DOF-sSEED.h5.")
+@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="paper",
+              show_default=True)
+@click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
+              show_default=True, help="dWorldStep (faithful) or QuickStep (fast, different).")
+@click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
+@click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
+@click.option("--checkpoint-every", type=int, default=10, show_default=True)
+def run_cmd(task: str, ls: str, dof: int, episodes: int | None, seed: int, out: Path | None,
+            preset_name: str, step_function: str, resume: bool, force: bool,
+            checkpoint_every: int) -> None:
+    """Run TASK (crawl, turn-left, turn-right) and record it to an HDF5 run file."""
+    from experiments.runner import Progress, RunExists, run
+
+    if task not in TASK_CHOICES:
+        raise UsageError(f"unknown task {task!r}; use one of: {', '.join(TASK_CHOICES)}")
+    if checkpoint_every < 1:
+        raise UsageError(f"--checkpoint-every {checkpoint_every} must be at least 1")
+    try:
+        overrides = {"task": task, "ls": ls, "dof": dof, "seed": seed,
+                     "physics": PhysicsConfig(step_function=step_function)}
+        if episodes is not None:
+            overrides["episodes"] = episodes
+        config = preset(preset_name, **overrides)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    out = out or Path("runs") / f"{task}-{ls}-{dof}dof-s{seed}.h5"
+    try:
+        run(config, out, resume=resume, force=force, checkpoint_every=checkpoint_every,
+            command=" ".join(["lsf", *sys.argv[1:]]),
+            progress=Progress(config.episodes, write=click.echo))
+    except (RunExists, ValueError, FileNotFoundError, PermissionError) as e:
+        raise UsageError(str(e)) from None
+    click.echo(f"wrote {out}")
 
 
 def main() -> None:

@@ -173,9 +173,8 @@ class Simulator:
         self._w: _World | None = None
         self.time = 0.0
         self.physics_steps = 0
-        self.contact_points = 0  # contact points created, summed over physics steps
+        self._counters = [0, 0]
         self.ode_seconds = 0.0  # wall time spent inside the world step function
-        self._touch_mask = 0
         self._touch_log: list[int] = []
         self._filter_zi: np.ndarray | None = None
         self.contact_level = np.zeros(self.n_links)
@@ -257,7 +256,6 @@ class Simulator:
             body.setQuaternion(rot_to_quat(r))
         self.time = 0.0
         self.physics_steps = 0
-        self.contact_points = 0
         self.ode_seconds = 0.0
         self._filter_zi = None
         self.contact_level = np.zeros(self.n_links)
@@ -276,7 +274,10 @@ class Simulator:
             mu = ode.Infinity
         collide, contact_joint = ode.collide, ode.ContactJoint
         bit_of = {g: 1 << k for k, g in enumerate(w.geoms)}
-        sim = self
+        # The near callback mutates this list, never the simulator: a closure referring to the
+        # simulator would make a reference cycle through ODE objects, which PyODE cannot
+        # collect safely (its JointGroup.__dealloc__ fails after the cycle collector's clear).
+        counters = self._counters = [0, 0]  # contact points so far, this step's floor-touch mask
 
         def near(_: object, g1: ode.GeomObject, g2: ode.GeomObject) -> None:
             contacts = collide(g1, g2)
@@ -292,11 +293,11 @@ class Simulator:
                 c.setBounceVel(bounce_vel)
                 c.setSoftCFM(soft_cfm)
                 contact_joint(world, group, c).attach(b1, b2)
-            sim.contact_points += len(contacts)
+            counters[0] += len(contacts)
             if g1 is floor:
-                sim._touch_mask |= bit_of[g2]
+                counters[1] |= bit_of[g2]
             elif g2 is floor:
-                sim._touch_mask |= bit_of[g1]
+                counters[1] |= bit_of[g1]
 
         self._near = near
         self._space_collide = w.space.collide
@@ -335,8 +336,9 @@ class Simulator:
         taus = self._taus
         clock = time.perf_counter
         ode_s = 0.0
+        counters = self._counters
         for _ in range(n_steps):
-            self._touch_mask = 0
+            counters[1] = 0
             collide(None, near)
             for i, angle, angle_rate, add_torque, target in loop:
                 tau = kp * (target - angle()) - kd * angle_rate()
@@ -350,7 +352,7 @@ class Simulator:
             step(dt)
             ode_s += clock() - t0
             empty()
-            log.append(self._touch_mask)
+            log.append(counters[1])
             if on_step is not None:
                 on_step()
         self.physics_steps += n_steps
@@ -359,6 +361,11 @@ class Simulator:
         if len(log) > 100_000:
             self.update_contact_filter()
         self._check_divergence()
+
+    @property
+    def contact_points(self) -> int:
+        """Contact points created since the reset, summed over physics steps."""
+        return self._counters[0]
 
     def last_torques(self) -> np.ndarray:
         """The 17 PD torques applied in the last physics step (clipped to ±tau_max)."""

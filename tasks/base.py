@@ -8,6 +8,7 @@ the action), and ``done(sim, t, sum_r)`` at action boundaries.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from robot.model import BASE, HEAD
@@ -54,42 +55,41 @@ class Task:
     subtask_category: str | None = None
 
     def __post_init__(self) -> None:
-        self._sum_action = 0.0
+        #: Σ r of the current action, accumulated by the step-reward closure. A one-element list,
+        #: so the closure need not refer to the task (no reference cycle through ODE objects).
+        self._acc = [0.0]
         self.sum_r = 0.0
 
     # ----------------------------------------------------------------- episode
     def start(self, sim: Simulator) -> None:
         sim.reset(self.config.start_pose)
         self.sum_r = 0.0
-        self._sum_action = 0.0
+        self._acc[0] = 0.0
         self.on_step = self.make_step_reward(sim)
 
-    def make_step_reward(self, sim: Simulator):  # noqa: ANN201 - returns a zero-arg callable
-        """A closure called after every physics step that accumulates the step reward."""
+    def make_step_reward(self, sim: Simulator) -> Callable[[], None]:
+        """A closure called after every physics step that adds the step reward to _acc[0]."""
         raise NotImplementedError
 
     # ----------------------------------------------------------------- actions
     def begin_action(self, sim: Simulator) -> None:
-        self._sum_action = 0.0
+        self._acc[0] = 0.0
         sim.mark_contacts()  # the fall penalties are re-armed at every action start
-
-    def add(self, r: float) -> None:
-        self._sum_action += r
 
     def end_action(self, sim: Simulator) -> float:
         """Reward summed over the action, per-action penalties included."""
         touched = sim.touched_since_mark()
         cfg = self.config
+        r = self._acc[0]
         if cfg.fall_rule == "lying":
             if touched[BASE]:
-                self._sum_action += cfg.fall_penalty
+                r += cfg.fall_penalty
             if touched[HEAD]:
-                self._sum_action += cfg.head_penalty
+                r += cfg.head_penalty
         elif touched[BASE] or touched[HEAD]:
-            self._sum_action += cfg.fall_penalty
-        r = self._sum_action
+            r += cfg.fall_penalty
         self.sum_r += r
-        self._sum_action = 0.0
+        self._acc[0] = 0.0
         return r
 
     def done(self, sim: Simulator) -> tuple[bool, bool]:

@@ -23,18 +23,18 @@ class Crawl(Task):
     def make_step_reward(self, sim: Simulator) -> Callable[[], None]:
         body = sim.bodies[BASE]
         lin, ang, rot = body.getLinearVel, body.getAngularVel, body.getRotation
-        task = self
+        acc = self._acc
         if self.config.crawl_reward == "cr2":
 
             def on_step() -> None:
                 v = lin()
                 r = rot()
-                task._sum_action += 0.01 * (v[0] * r[2] + v[1] * r[5]) - 0.001 * abs(ang()[2])
+                acc[0] += 0.01 * (v[0] * r[2] + v[1] * r[5]) - 0.001 * abs(ang()[2])
 
         else:
 
             def on_step() -> None:
                 v = lin()
-                task._sum_action += 0.01 * v[0] - 0.1 * v[1] * v[1]
+                acc[0] += 0.01 * v[0] - 0.1 * v[1] * v[1]
 
         return on_step

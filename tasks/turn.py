@@ -29,11 +29,11 @@ class Turn(Task):
         body = sim.bodies[BASE]
         lin, ang = body.getLinearVel, body.getAngularVel
         k = 0.0005 * self.direction
-        task = self
+        acc = self._acc
 
         def on_step() -> None:
             v = lin()
-            task._sum_action += k * ang()[2] - 0.0001 * math.hypot(v[0], v[1])
+            acc[0] += k * ang()[2] - 0.0001 * math.hypot(v[0], v[1])
 
         return on_step
 

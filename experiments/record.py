@@ -1,0 +1,217 @@
+"""One HDF5 file per run (design.md §4): attributes, and tables appended and flushed per episode.
+
+- attributes: ``config`` (the fully resolved config, JSON), ``versions`` (JSON), ``git_commit``,
+  ``command``, ``step_function``, ``schema``;
+- ``episodes``: one row per episode (see EPISODE_DTYPE);
+- ``modules``: one row per behavior module ever kept (removed episode −1 while alive);
+- ``selection``: one row per (selection event, candidate module) with its UCB and probability.
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+import subprocess
+import sys
+from collections.abc import Mapping
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+
+SCHEMA = "lsf-run/1"
+
+EPISODE_DTYPE = np.dtype(
+    [
+        ("episode", "i8"),  # global episode index in the run, 0-based
+        ("task", "S16"),
+        ("task_episode", "i8"),  # n_T: the task's own episode index
+        ("module", "i4"),
+        ("ls", "S12"),
+        ("dof", "S8"),  # the module's space pair, e.g. "3dof", "H"
+        ("return", "f8"),  # Σ r over the episode
+        ("R", "f8"),  # Σ r / T (paper §2.2)
+        ("duration", "f8"),  # T [s]
+        ("actions", "i8"),
+        ("steps", "i8"),  # physics steps
+        ("wall_s", "f8"),
+        ("ode_s", "f8"),  # wall time inside the ODE world step
+        ("displacement", "f8"),  # base displacement along the start heading [m]
+        ("turn", "f8"),  # heading change [rad]
+        ("diverged", "?"),
+    ]
+)
+
+MODULE_DTYPE = np.dtype(
+    [
+        ("id", "i4"),
+        ("task", "S16"),
+        ("ls", "S12"),
+        ("source", "i4"),  # −1: none
+        ("u_space", "S8"),
+        ("x_space", "S8"),
+        ("created", "i8"),  # episode
+        ("removed", "i8"),  # episode, −1 while in the pool
+    ]
+)
+
+SELECTION_DTYPE = np.dtype(
+    [
+        ("event", "i8"),
+        ("episode", "i8"),
+        ("task", "S16"),
+        ("module", "i4"),  # candidate id (new candidates get their id if selected, else −1)
+        ("ls", "S12"),
+        ("ucb", "f8"),
+        ("probability", "f8"),
+        ("chosen", "?"),
+    ]
+)
+
+TABLES = {"episodes": EPISODE_DTYPE, "modules": MODULE_DTYPE, "selection": SELECTION_DTYPE}
+
+
+def versions() -> dict[str, str]:
+    out = {"python": platform.python_version()}
+    for dist in ("numpy", "scipy", "h5py", "click", "matplotlib", "lsf"):
+        try:
+            out[dist] = metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            out[dist] = "absent"
+    try:
+        out["pyode"] = metadata.version("Py3ODE")
+    except metadata.PackageNotFoundError:
+        out["pyode"] = "unknown"
+    return out
+
+
+def git_commit(cwd: Path | None = None) -> str:
+    try:
+        res = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            cwd=cwd or Path(__file__).resolve().parent,
+            capture_output=True,
+            text=True,
+            timeout=5,
+            check=False,
+        )
+    except (OSError, subprocess.SubprocessError):
+        return "unknown"
+    commit = res.stdout.strip()
+    return commit if res.returncode == 0 and commit else "unknown"
+
+
+def _row(dtype: np.dtype, values: Mapping[str, Any]) -> np.ndarray:
+    row = np.zeros(1, dtype=dtype)
+    for name in dtype.names:
+        if name in values:
+            v = values[name]
+            row[name] = v.encode() if isinstance(v, str) else v
+    unknown = set(values) - set(dtype.names)
+    if unknown:
+        raise KeyError(f"unknown columns {sorted(unknown)}")
+    return row
+
+
+class RecordError(ValueError):
+    """A file that is not an lsf run, or is damaged."""
+
+
+class Recorder:
+    """Writes a run file; ``Recorder.create`` for a new run, ``Recorder.open`` to append."""
+
+    def __init__(self, f: h5py.File) -> None:
+        self.f = f
+
+    @classmethod
+    def create(cls, path: Path, config: Mapping[str, Any], command: str = "") -> Recorder:
+        path = Path(path)
+        path.parent.mkdir(parents=True, exist_ok=True)
+        f = h5py.File(path, "w")
+        f.attrs["schema"] = SCHEMA
+        f.attrs["config"] = json.dumps(config, sort_keys=True)
+        f.attrs["versions"] = json.dumps(versions(), sort_keys=True)
+        f.attrs["git_commit"] = git_commit()
+        f.attrs["command"] = command or " ".join(sys.argv)
+        f.attrs["step_function"] = str(config.get("physics", {}).get("step_function", ""))
+        for name, dtype in TABLES.items():
+            f.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(256,))
+        f.flush()
+        return cls(f)
+
+    @classmethod
+    def open(cls, path: Path) -> Recorder:
+        return cls(open_run(path, "r+"))
+
+    # ------------------------------------------------------------------ writing
+    def append(self, table: str, values: Mapping[str, Any]) -> None:
+        ds = self.f[table]
+        n = ds.shape[0]
+        ds.resize((n + 1,))
+        ds[n] = _row(ds.dtype, values)[0]
+
+    def set_module_removed(self, module_id: int, episode: int) -> None:
+        ds = self.f["modules"]
+        ids = ds["id"]
+        (hit,) = np.nonzero((ids == module_id) & (ds["removed"] == -1))
+        for i in hit:
+            row = ds[i]
+            row["removed"] = episode
+            ds[i] = row
+
+    def truncate(self, n_episodes: int) -> None:
+        """Drop episode rows (and selection/module rows) beyond a checkpoint (resume)."""
+        ep = self.f["episodes"]
+        ep.resize((min(ep.shape[0], n_episodes),))
+        sel = self.f["selection"]
+        keep = int(np.count_nonzero(sel["episode"] < n_episodes)) if sel.shape[0] else 0
+        sel.resize((keep,))
+        mod = self.f["modules"]
+        if mod.shape[0]:
+            rows = mod[...]
+            rows = rows[rows["created"] < n_episodes]
+            rows["removed"][rows["removed"] >= n_episodes] = -1
+            mod.resize((len(rows),))
+            if len(rows):
+                mod[...] = rows
+
+    def flush(self) -> None:
+        self.f.flush()
+
+    def close(self) -> None:
+        if self.f.id.valid:
+            self.f.close()
+
+    def __enter__(self) -> Recorder:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def open_run(path: Path, mode: str = "r") -> h5py.File:
+    """Open an lsf run file, with a one-line error for a missing, foreign or damaged file."""
+    path = Path(path)
+    if not path.exists():
+        raise RecordError(f"{path}: no such run file")
+    try:
+        f = h5py.File(path, mode)
+    except OSError as e:
+        raise RecordError(f"{path}: not a readable HDF5 file ({e.__class__.__name__}); "
+                          "is it truncated?") from None
+    if f.attrs.get("schema") != SCHEMA or any(t not in f for t in TABLES):
+        f.close()
+        raise RecordError(f"{path}: not an lsf run file (schema {SCHEMA} expected)")
+    return f
+
+
+def read_table(path: Path, table: str = "episodes") -> np.ndarray:
+    with open_run(path) as f:
+        return f[table][...]
+
+
+def read_config(path: Path) -> dict[str, Any]:
+    with open_run(path) as f:
+        return json.loads(f.attrs["config"])

@@ -1,0 +1,163 @@
+"""Behavior modules: a learner plus its spaces, run on the robot one episode at a time.
+
+A WF-DCOB module (paper §3, [1]) lives on a command space Ũ_d and state space X_d: its features
+are an NGnet over x = C_X x_w, its actions u = (g, q_trg) come from wire-fitting, it learns with
+Peng's Q(λ), and its actions run on the robot through the DCOB executor.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from lsf.learners.dcob import execute
+from lsf.learners.ngnet import NGnet
+from lsf.learners.qlambda import PengQLambda, QLambdaConfig
+from lsf.learners.wirefitting import WireFitting
+from robot.dof import DofConfig, dof_config
+from robot.sim import SimulationDiverged, Simulator
+from tasks.base import Task
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class EpisodeResult:
+    ret: float  # Σ r
+    R: float  # Σ r / T (paper §2.2)
+    duration: float  # T [s]
+    actions: int
+    steps: int  # physics steps
+    displacement: float  # base displacement along the start heading [m]
+    turn: float  # heading change [rad] (unwrapped over actions)
+    diverged: bool = False
+    goal: bool = False
+
+
+def _heading(sim: Simulator) -> float:
+    return sim.heading()
+
+
+@dataclass
+class WfDcobModule:
+    """WF-DCOB + Peng's Q(λ) on one DoF configuration."""
+
+    dof: DofConfig
+    bfs: NGnet
+    learner: PengQLambda
+    abbreviation: bool = True
+    abbreviation_scale: float = 1.0
+    d_k: np.ndarray = field(init=False)
+
+    def __post_init__(self) -> None:
+        self.d_k = self.bfs.neighbour_distances(range(self.dof.cp.start, self.dof.cp.stop))
+
+    @property
+    def wf(self) -> WireFitting:
+        return self.learner.approx  # type: ignore[return-value]
+
+    @classmethod
+    def scratch(
+        cls,
+        dof: DofConfig,
+        bfs: NGnet,
+        qcfg: QLambdaConfig,
+        i_r: tuple[tuple[float, float], ...],
+        c: float,
+        eps: float,
+        abbreviation: bool = True,
+        abbreviation_scale: float = 1.0,
+    ) -> WfDcobModule:
+        """A module learning from scratch: wires initialised as WF-DCOB's manner (§3)."""
+        cp = range(dof.cp.start, dof.cp.stop)
+        wf = WireFitting.from_dcob(bfs.centres(cp), bfs.neighbour_distances(cp), i_r, c, eps)
+        return cls(dof, bfs, PengQLambda(wf, qcfg), abbreviation, abbreviation_scale)
+
+    # ------------------------------------------------------------------ running
+    def observe(self, sim: Simulator) -> tuple[np.ndarray, np.ndarray]:
+        """(x, φ(x)) of the current robot state."""
+        x = self.dof.from_full(sim.full_state())
+        return x, self.bfs.features(x)
+
+    def act(self, sim: Simulator, task: Task, x: np.ndarray, phi: np.ndarray, a: np.ndarray):
+        """Execute action a = (g, q_trg) from state x (with abbreviation by d_n = Σ φ_k d_k)."""
+        d_n = float(phi @ self.d_k) if self.abbreviation else None
+        return execute(sim, self.dof, task, a[0], a[1:], x[self.dof.cp], d_n,
+                       self.abbreviation_scale)
+
+    def run_episode(
+        self, sim: Simulator, task: Task, rng: np.random.Generator, learn: bool = True
+    ) -> EpisodeResult:
+        """One episode of ``task`` from its start pose, learning at every action boundary."""
+        task.start(sim)
+        p0, _ = sim.base_pose()
+        psi0 = psi = _heading(sim)
+        turn = 0.0
+        x, phi = self.observe(sim)
+        learner = self.learner
+        a = learner.start_episode(phi, rng)
+        n_actions = 0
+        diverged = goal = False
+        while True:
+            try:
+                res = self.act(sim, task, x, phi, a)
+            except SimulationDiverged as e:
+                log.warning("episode ended: simulation diverged (%s)", e)
+                learner.finish_episode()  # no valid next state: no update from this action
+                diverged = True
+                break
+            n_actions += 1
+            x, phi = self.observe(sim)
+            new_psi = _heading(sim)
+            turn += math.remainder(new_psi - psi, 2 * math.pi)
+            psi = new_psi
+            over, goal = task.done(sim)
+            if over:
+                if learn:
+                    learner.end_episode(res.reward, phi, terminal=goal, duration=res.duration)
+                else:
+                    learner.finish_episode()
+                break
+            a = (
+                learner.step(res.reward, phi, rng, duration=res.duration)
+                if learn
+                else learner.select(phi, rng)
+            )
+        p1, _ = sim.base_pose()
+        forward = np.array([math.cos(psi0), math.sin(psi0)])
+        t = sim.time
+        return EpisodeResult(
+            ret=task.sum_r,
+            R=task.sum_r / t if t > 0 else 0.0,
+            duration=t,
+            actions=n_actions,
+            steps=sim.physics_steps,
+            displacement=float((p1 - p0)[:2] @ forward),
+            turn=turn,
+            diverged=diverged,
+            goal=goal,
+        )
+
+    # ------------------------------------------------------------------ (de)serialise
+    def state_dict(self) -> dict[str, np.ndarray]:
+        out: dict[str, Any] = {f"learner/{k}": v for k, v in self.learner.state_dict().items()}
+        out.update({f"bfs/{k}": v for k, v in self.bfs.state_dict().items()})
+        out["dof"] = np.array(self.dof.d)
+        out["abbreviation"] = np.array(self.abbreviation)
+        out["abbreviation_scale"] = np.array(self.abbreviation_scale)
+        return out
+
+    @classmethod
+    def from_state_dict(cls, state: dict[str, np.ndarray], qcfg: QLambdaConfig) -> WfDcobModule:
+        sub = {k[len("learner/approx/"):]: v for k, v in state.items()
+               if k.startswith("learner/approx/")}
+        learner = PengQLambda(WireFitting.from_state_dict(sub), qcfg)
+        learner.load_state_dict({k[len("learner/"):]: v for k, v in state.items()
+                                 if k.startswith("learner/")})
+        bfs = NGnet.from_state_dict({k[4:]: v for k, v in state.items() if k.startswith("bfs/")})
+        return cls(dof_config(int(state["dof"])), bfs, learner, bool(state["abbreviation"]),
+                   float(state["abbreviation_scale"]))
