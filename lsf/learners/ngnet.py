@@ -152,7 +152,9 @@ class NGnet:
         return self.mu[:, self.positions_of(state_dims)]
 
     def neighbour_distances(self, cp_dims: StateDims) -> np.ndarray:
-        """(K,) d_k = max(min_{k'!=k} ||C_p mu_k - C_p mu_k'||_2, sqrt lambda_max(C_p Sigma_k C_p^T)).
+        """(K,) DCOB's neighbour distances (algorithms.md §1, used in §2 and §3):
+
+        d_k = max(min_{k' != k} ||C_p mu_k - C_p mu_k'||_2, sqrt lambda_max(C_p Sigma_k C_p^T)).
 
         ``cp_dims`` are the state indices of the joint angles (e.g. ``DofConfig.cp``). Square
         roots of eigenvalues above 500 are ignored; if all are, the term is 500 (algorithms.md §1).
