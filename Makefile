@@ -40,8 +40,10 @@ lint: $(STAMP)
 run: $(STAMP)
 	$(LSF) run crawl --ls scratch --dof 3 --episodes 300 --seed $(SEED) --out runs/crawl-scratch-3dof-s$(SEED).h5
 
+# Python simulator vs the pure-C anchor (bench/sim_c.c, built into bench/build/): ~3-5 min.
+# Many short interleaved Python/C pairs: the host is noisy, ratios are taken pair by pair.
 bench: $(STAMP)
-	$(LSF) bench sim --json --out bench/results/sim.json
+	$(LSF) bench sim --seconds 5 --repeats 7 --json --out bench/results/sim.json
 
 clean:
 	rm -rf bench/build .pytest_cache .ruff_cache

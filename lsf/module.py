@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -36,10 +37,6 @@ class EpisodeResult:
     turn: float  # heading change [rad] (unwrapped over actions)
     diverged: bool = False
     goal: bool = False
-
-
-def _heading(sim: Simulator) -> float:
-    return sim.heading()
 
 
 @dataclass
@@ -94,8 +91,39 @@ class WfDcobModule:
     ) -> EpisodeResult:
         """One episode of ``task`` from its start pose, learning at every action boundary."""
         task.start(sim)
+        return self._run(sim, task, rng, learn)
+
+    def run_segment(
+        self,
+        sim: Simulator,
+        task: Task,
+        rng: np.random.Generator,
+        duration: float,
+        stop: Callable[[Simulator], bool] | None = None,
+        learn: bool = True,
+    ) -> EpisodeResult:
+        """A sub-episode of ``task`` from the robot's current state (LS-hierarchy, §6.5): it
+        ends at the first action boundary where ``duration`` has elapsed, ``stop(sim)`` holds
+        (the maze ended) or the task itself ends; its last update bootstraps (not terminal)."""
+        task.attach(sim)
+        t0 = sim.time
+
+        def until(s: Simulator) -> bool:
+            return s.time - t0 >= duration or (stop is not None and stop(s))
+
+        return self._run(sim, task, rng, learn, until)
+
+    def _run(
+        self,
+        sim: Simulator,
+        task: Task,
+        rng: np.random.Generator,
+        learn: bool,
+        until: Callable[[Simulator], bool] | None = None,
+    ) -> EpisodeResult:
+        t0, steps0 = sim.time, sim.physics_steps
         p0, _ = sim.base_pose()
-        psi0 = psi = _heading(sim)
+        psi0 = psi = sim.heading()
         turn = 0.0
         x, phi = self.observe(sim)
         learner = self.learner
@@ -112,10 +140,12 @@ class WfDcobModule:
                 break
             n_actions += 1
             x, phi = self.observe(sim)
-            new_psi = _heading(sim)
+            new_psi = sim.heading()
             turn += math.remainder(new_psi - psi, 2 * math.pi)
             psi = new_psi
             over, goal = task.done(sim)
+            if not over and until is not None:
+                over = until(sim)
             if over:
                 if learn:
                     learner.end_episode(res.reward, phi, terminal=goal, duration=res.duration)
@@ -129,13 +159,13 @@ class WfDcobModule:
             )
         p1, _ = sim.base_pose()
         forward = np.array([math.cos(psi0), math.sin(psi0)])
-        t = sim.time
+        t = sim.time - t0
         return EpisodeResult(
             ret=task.sum_r,
             R=task.sum_r / t if t > 0 else 0.0,
             duration=t,
             actions=n_actions,
-            steps=sim.physics_steps,
+            steps=sim.physics_steps - steps0,
             displacement=float((p1 - p0)[:2] @ forward),
             turn=turn,
             diverged=diverged,

@@ -10,42 +10,13 @@ from typing import Any
 
 import numpy as np
 
-from experiments.config import LearnerConfig, RunConfig
-from lsf.learners.bfsets import default_bfset
-from lsf.learners.qlambda import QLambdaConfig
+from experiments.config import RunConfig
 from lsf.module import EpisodeResult, WfDcobModule
-from robot.dof import dof_config
+from lsf.strategies.scratch import qlambda_config, scratch_module
 from robot.sim import Simulator
 from tasks.base import Task
 
 SINGLE_LS = ("scratch",)
-
-
-def qlambda_config(lc: LearnerConfig, transfer: bool = False) -> QLambdaConfig:
-    """Peng's Q(λ) parameters of a module (τ0 2 for LS-scratch, 0.1 for transfers [P §4.2])."""
-    return QLambdaConfig(
-        gamma=lc.gamma,
-        lam=lc.lam,
-        alpha0=lc.alpha0,
-        alpha_decay=lc.alpha_decay,
-        alpha_min=lc.alpha_min,
-        alpha_form=lc.alpha_form,  # type: ignore[arg-type]
-        tau0=lc.tau0_transfer if transfer else lc.tau0_scratch,
-        tau_decay=lc.delta_tau,
-        grad_max=lc.grad_max,
-    )
-
-
-def scratch_module(d: int, lc: LearnerConfig) -> WfDcobModule:
-    """LS-scratch: WF-DCOB on the default BF set of the d-DoF configuration."""
-    bfs = default_bfset(d)
-    if bfs is None:
-        raise ValueError(f"the {d}-DoF configuration has no default BF set, so no LS-scratch "
-                         "module (paper footnote 2); choose 3, 4, 5, 6 or 7")
-    return WfDcobModule.scratch(
-        dof_config(d), bfs, qlambda_config(lc), lc.i_r, lc.wf_c, lc.wf_eps,
-        lc.abbreviation, lc.abbreviation_scale,
-    )
 
 
 class SingleLS:

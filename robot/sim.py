@@ -8,6 +8,8 @@ callback, thanks to category/collide bits), the explicit PD torque on every join
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import math
 import time
 from collections.abc import Callable, Sequence
@@ -31,6 +33,21 @@ STEP_FUNCTIONS = ("step", "quick")
 CONTACT_FILTER_HZ = 10.0
 CONTACT_FILTER_Q = 0.8
 CONTACT_THRESHOLD = 0.1
+
+
+# QuickStep reorders constraints with ODE's one process-wide random generator, which PyODE does
+# not expose: reseed it at every reset so an episode depends only on its inputs (resumable runs,
+# bit-identical repeats). dWorldStep does not use it.
+_LIBODE = ctypes.CDLL(ctypes.util.find_library("ode") or "libode.so.8")
+_LIBODE.dRandSetSeed.argtypes = [ctypes.c_ulong]
+_LIBODE.dRandSetSeed.restype = None
+ODE_RAND_SEED = 0
+
+# PyODE frees a World's ODE bodies with the World, and a Body frees its ODE body again without
+# checking; Python's cycle collector may free the World first (a simulator held in any reference
+# cycle, e.g. by a caught exception's traceback), which crashes. A retired World is therefore
+# kept alive until the next world is built, after its Bodies are gone.
+_RETIRED_WORLDS: list[ode.World] = []
 
 
 class SimulationDiverged(RuntimeError):
@@ -116,7 +133,8 @@ def forward_kinematics(model: Model, pose: Pose) -> list[tuple[np.ndarray, np.nd
     n = len(model.links)
     maps: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n
     base_zero = np.array(model.links[BASE].pos) + [0.0, 0.0, model.base_height]
-    r0 = quat_to_rot(pose.base_quat)
+    q0 = np.asarray(pose.base_quat, dtype=float)
+    r0 = quat_to_rot(q0 / np.linalg.norm(q0))  # SkyAI's lying quaternion has norm 0.99999973
     maps[BASE] = (r0, np.asarray(pose.base_pos) - r0 @ base_zero)
     pending = list(enumerate(model.joints))
     while pending:
@@ -158,6 +176,9 @@ class _World:
     floor: ode.GeomPlane
     walls: list[ode.GeomBox] = field(default_factory=list)
 
+    def __del__(self) -> None:
+        _RETIRED_WORLDS.append(self.world)
+
 
 class Simulator:
     """The humanoid in ODE. ``reset(pose)``, then ``step_control(targets, n)`` repeatedly."""
@@ -184,6 +205,7 @@ class Simulator:
     # ---------------------------------------------------------------- building
     def _build(self) -> _World:
         m = self.model
+        _RETIRED_WORLDS.clear()
         world = ode.World()
         world.setGravity(m.gravity)
         world.setERP(m.erp)
@@ -250,6 +272,7 @@ class Simulator:
             pose = self.model.pose(pose)
         if len(pose.q) != self.n_joints:
             raise ValueError(f"pose {pose.name!r} has {len(pose.q)} joint angles, need 17")
+        _LIBODE.dRandSetSeed(ODE_RAND_SEED)
         w = self._w = self._build()
         for body, (p, r) in zip(w.bodies, forward_kinematics(self.model, pose), strict=True):
             body.setPosition(tuple(p))

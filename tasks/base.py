@@ -59,12 +59,19 @@ class Task:
         #: so the closure need not refer to the task (no reference cycle through ODE objects).
         self._acc = [0.0]
         self.sum_r = 0.0
+        self.t_start = 0.0
 
     # ----------------------------------------------------------------- episode
     def start(self, sim: Simulator) -> None:
+        """Start an episode: reset the robot to the start pose, then :meth:`attach`."""
         sim.reset(self.config.start_pose)
+        self.attach(sim)
+
+    def attach(self, sim: Simulator) -> None:
+        """Start accounting rewards on the robot as it is (a subtask inside the maze)."""
         self.sum_r = 0.0
         self._acc[0] = 0.0
+        self.t_start = sim.time
         self.on_step = self.make_step_reward(sim)
 
     def make_step_reward(self, sim: Simulator) -> Callable[[], None]:
@@ -94,5 +101,6 @@ class Task:
 
     def done(self, sim: Simulator) -> tuple[bool, bool]:
         """(episode over, terminal goal reached) at an action boundary [P §4.1]."""
-        over = sim.time > self.config.max_time or self.sum_r < self.config.min_return
+        over = (sim.time - self.t_start > self.config.max_time
+                or self.sum_r < self.config.min_return)
         return over, False

@@ -1,0 +1,107 @@
+"""`lsf bench`: benchmarks (the simulator against its pure-C anchor)."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import click
+
+
+class BenchCliError(click.ClickException):
+    """One line naming the problem; exit code 2."""
+
+    exit_code = 2
+
+
+@click.group()
+def bench() -> None:
+    """Benchmarks."""
+
+
+def _table(results: dict) -> list[str]:
+    lines = [
+        f"{'scenario':<10}{'step fn':<8}{'python µs':>10}{'C µs':>9}{'ratio':>7}"
+        f"{'CPU ratio':>10}{'contacts':>10}  identical"
+    ]
+    for name, rec in results["scenarios"].items():
+        for fn in ("step", "quick"):
+            if fn not in rec:
+                continue
+            r = rec[fn]
+            same = "yes" if r["identical"] else "NO"
+            lines.append(
+                f"{name:<10}{fn:<8}{r['python_us']:>10.1f}{r['c_us']:>9.1f}{r['ratio']:>7.3f}"
+                f"{r['ratio_cpu']:>10.3f}{r['contacts']:>10.2f}  {same}"
+            )
+        soq = rec.get("step_over_quick")
+        if soq:
+            lines.append(
+                f"{name:<10}step/quick: python {soq['python']:.2f}x, C {soq['c']:.2f}x"
+            )
+    bar = results["meta"]["bar"]
+    verdict = "met" if bar["met"] else "NOT met"
+    cpu = "met" if bar["met_cpu"] else "NOT met"
+    lines.append(
+        f"bar python/C <= {bar['max_step_ratio']} with dWorldStep: {verdict} (CPU time: {cpu})"
+    )
+    return lines
+
+
+def _write_json(path: Path, results: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}")
+    tmp.write_text(json.dumps(results, indent=2) + "\n")
+    os.replace(tmp, path)
+
+
+@bench.command("sim")
+@click.option("--seconds", type=float, default=10.0, show_default=True,
+              help="Simulated seconds timed per run (after a warm-up of --warmup s).")
+@click.option("--repeats", type=int, default=3, show_default=True,
+              help="Python/C pairs per scenario and step function.")
+@click.option("--warmup", type=float, default=0.2, show_default=True,
+              help="Simulated seconds run before timing.")
+@click.option("--scenario", "scenarios", multiple=True,
+              type=click.Choice(["lying", "flailing", "crawling"]),
+              help="Only this scenario (repeatable); default: all three.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Scenario seed.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the JSON results here (make bench: bench/results/sim.json).")
+def bench_sim(
+    seconds: float, repeats: int, warmup: float, scenarios: tuple[str, ...], seed: int,
+    as_json: bool, out: Path | None,
+) -> None:
+    """µs per physics step of the Python simulator and of the pure-C driver (bench/sim_c.c),
+    three scenarios, dWorldStep and QuickStep(20); runs interleaved, ratios pair by pair."""
+    if not 0 < seconds <= 3600:
+        raise BenchCliError(f"--seconds {seconds:g} must be in (0, 3600]")
+    if repeats < 1:
+        raise BenchCliError(f"--repeats {repeats} must be at least 1")
+    if warmup < 0:
+        raise BenchCliError(f"--warmup {warmup:g} must be >= 0")
+    from experiments.bench_sim import SCENARIOS, BenchError, run_benchmark
+
+    def progress(line: str) -> None:
+        click.echo(line, err=True)
+
+    try:
+        results = run_benchmark(
+            seconds, repeats, scenarios or SCENARIOS, warmup_seconds=warmup, seed=seed,
+            progress=progress,
+        )
+    except BenchError as e:
+        raise BenchCliError(str(e)) from None
+    if out is not None:
+        try:
+            _write_json(out, results)
+        except OSError as e:
+            raise BenchCliError(f"cannot write {out}: {e.strerror}") from None
+    if as_json:
+        click.echo(json.dumps(results, indent=2))
+    else:
+        click.echo("\n".join(_table(results)))
+    if out is not None:
+        click.echo(f"results written to {out}", err=True)

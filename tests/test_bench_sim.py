@@ -1,0 +1,90 @@
+"""The simulator benchmark: its pure-C anchor simulates exactly our model (bit-identical states)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from experiments import bench_sim as bs
+from lsf_cli.main import cli
+from robot.model import HUMANOID
+
+N_CONTROL = 40  # 0.2 s
+WARMUP = 10
+
+
+@pytest.fixture(scope="module")
+def binary(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A fresh compile (in a temp dir, so that it never races bench/build/)."""
+    return bs.compile_c(tmp_path_factory.mktemp("build") / "sim_c", force=True)
+
+
+@pytest.fixture(scope="module")
+def inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, np.ndarray], bs.Inputs]:
+    targets = {s: bs.scenario_targets(s, N_CONTROL, seed=3) for s in bs.SCENARIOS}
+    return targets, bs.write_inputs(tmp_path_factory.mktemp("inputs"), targets)
+
+
+@pytest.mark.parametrize("step_function", bs.STEP_FUNCTIONS)
+@pytest.mark.parametrize("scenario", bs.SCENARIOS)
+def test_c_driver_state_is_bit_identical_to_python(
+    binary: Path, inputs: tuple[dict[str, np.ndarray], bs.Inputs], scenario: str,
+    step_function: str,
+) -> None:
+    targets, files = inputs
+    py = bs.run_python(targets[scenario], step_function, WARMUP)
+    c = bs.run_c(bs.c_command(binary, files, scenario, step_function, WARMUP))
+    assert py.steps == c.steps == (N_CONTROL - WARMUP) * HUMANOID.steps_per_control
+    assert py.contacts == c.contacts > 0
+    assert py.state == c.state  # exact: positions, quaternions and velocities of all 18 bodies
+    assert c.us_per_step > 0 and py.us_per_step > 0
+
+
+def test_quickstep_is_reproducible_within_one_process() -> None:
+    """QuickStep draws from ODE's global RNG; the runner reseeds it, so runs repeat exactly."""
+    t = bs.scenario_targets("flailing", 20, seed=1)
+    assert bs.run_python(t, "quick", 5).state == bs.run_python(t, "quick", 5).state
+
+
+def test_scenarios_are_pure_functions_of_the_seed_within_the_limits() -> None:
+    lo, hi = bs.flail_range(HUMANOID)
+    lying = np.array(HUMANOID.pose("lying").q)
+    for name in bs.SCENARIOS:
+        a = bs.scenario_targets(name, 300, seed=7)
+        assert a.shape == (300, HUMANOID.n_joints) and a.dtype == np.float64
+        assert np.array_equal(a, bs.scenario_targets(name, 300, seed=7))
+        np.testing.assert_allclose(a[0], lying, atol=1e-12)  # every scenario starts lying
+    flail = bs.scenario_targets("flailing", 300, seed=7)
+    assert not np.array_equal(flail, bs.scenario_targets("flailing", 300, seed=8))
+    assert np.all(flail >= np.minimum(lo, lying) - 1e-12)
+    assert np.all(flail <= np.maximum(hi, lying) + 1e-12)
+    for posture in bs.crawl_postures():
+        for j, q in zip(HUMANOID.joints, posture, strict=True):
+            assert j.lo is None or j.lo <= q <= j.hi
+
+
+def test_run_benchmark_json_shape() -> None:
+    res = bs.run_benchmark(seconds=0.1, repeats=1, warmup_seconds=0.02, command="test")
+    res = json.loads(json.dumps(res))
+    assert set(res["scenarios"]) == set(bs.SCENARIOS)
+    for rec in res["scenarios"].values():
+        for fn in bs.STEP_FUNCTIONS:
+            r = rec[fn]
+            assert {"python_us", "c_us", "ratio", "contacts", "identical"} <= set(r)
+            assert r["python_us"] > 0 and r["c_us"] > 0 and r["ratio"] > 0
+            assert r["identical"] is True
+        assert rec["step_over_quick"]["c"] > 0
+    meta = res["meta"]
+    for key in ("command", "date", "git_commit", "ode_version", "seconds", "repeats", "nproc"):
+        assert key in meta
+    assert meta["command"] == "test" and meta["seconds"] == 0.1 and meta["repeats"] == 1
+
+
+def test_cli_rejects_bad_arguments_in_one_line() -> None:
+    out = CliRunner().invoke(cli, ["bench", "sim", "--seconds", "0"])
+    assert out.exit_code == 2
+    assert out.output.strip().count("\n") == 0 and "--seconds" in out.output
