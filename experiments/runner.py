@@ -56,6 +56,12 @@ def make_agent(config: RunConfig) -> SingleLS:
     return SingleLS(config, task)
 
 
+def same_run(saved: dict[str, Any], config: RunConfig) -> bool:
+    """Whether ``config`` continues the run saved with ``saved``: equal except ``episodes``."""
+    now = json.loads(json.dumps(config.to_dict()))
+    return {**saved, "episodes": 0} == {**now, "episodes": 0}
+
+
 def _tables_of(rec: Recorder) -> dict[str, np.ndarray]:
     return {name: rec.f[name][...] for name in TABLES}
 
@@ -82,9 +88,12 @@ def run(
     start = 0
     if resume and ckpt.exists():
         start, arrays, meta, tables = checkpoint.load(out)
-        if meta["config"] != json.loads(json.dumps(config.to_dict())):
-            raise ValueError(f"{out}: the run was made with another config; resume it with the "
-                             "same options (or use --force to start over)")
+        if not same_run(meta["config"], config):
+            raise ValueError(f"{out}: the run was made with other options; resume it with the "
+                             "same ones (only --episodes may grow), or use --force to start over")
+        if config.episodes < start:
+            raise ValueError(f"{out} has {start} episodes done; --episodes {config.episodes} "
+                             "would drop some: give at least that many")
         agent.load_state_dict(arrays)
         rng = checkpoint.restore_rng(meta["rng"])
         rec = Recorder.create(out, config.to_dict(), meta["command"])
