@@ -11,9 +11,12 @@ import dataclasses
 from dataclasses import dataclass, field
 from typing import Any
 
+from lsf.learners.dyna import DynaConfig
 from robot.dof import DOF_NAMES
 from robot.sim import SimConfig
 from tasks.base import TaskConfig
+from tasks.maze import MazeConfig
+from tasks.schedule import PAPER_SEQUENCE
 
 
 @dataclass(frozen=True)
@@ -76,22 +79,57 @@ class FusionConfig:
     sigma_th: float = 0.2  # [P]
     f_accel: float = 0.95  # [P] eq. 6
     max_modules: int = 20  # [P] footnote 1
+    dof_configs: tuple[int, ...] = (3, 4, 5, 6, 7, 16)  # [P] Fig. 3
+
+    def __post_init__(self) -> None:
+        if not 0 < self.alpha_r <= 1:
+            raise ValueError(f"alpha_r={self.alpha_r!r} must be in (0, 1]")
+        for name in ("n_lsbh", "n_lssp", "max_modules"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name}={getattr(self, name)!r} must be at least 1")
+        if not 0 < self.f_accel < 1:
+            raise ValueError(f"f_accel={self.f_accel!r} must be in (0, 1)")
+        for d in self.dof_configs:
+            if d not in DOF_NAMES:
+                raise ValueError(f"unknown DoF configuration {d!r} in dof_configs")
+
+
+#: Dyna-MG at the maze level: [D] algorithms.md §5 (PostActionPS, p 20, α_p 0.1, P_min 0.1, α_m 0.1)
+MAZE_DYNA = DynaConfig(n_planning=20, alpha_p=0.1, p_min=0.1, alpha_m=0.1)
+
+
+TASKS = ("crawl", "turn-left", "turn-right", "maze")
+LS_CHOICES = ("fusion", "scratch")
 
 
 @dataclass(frozen=True)
 class RunConfig:
+    """One run. ``task`` "maze" is the whole HumanoidMaze sequence (``stages``); a primitive
+    task is one stage. ``ls`` "scratch" is the single-LS agent on ``dof``."""
+
     task: str = "crawl"
-    ls: str = "fusion"  # "fusion", or a single LS ("scratch") for the single-LS agent
+    ls: str = "fusion"
     dof: int = 3  # single-LS agent only
     episodes: int = 1500
     seed: int = 0
+    stages: tuple[tuple[str, int], ...] = (("crawl", 1500),)
     physics: PhysicsConfig = field(default_factory=PhysicsConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
     fusion: FusionConfig = field(default_factory=FusionConfig)
     tasks: TaskConfig = field(default_factory=TaskConfig)
+    maze: MazeConfig = field(default_factory=MazeConfig)
+    dyna: DynaConfig = MAZE_DYNA
     preset: str = "paper"
 
     def __post_init__(self) -> None:
+        if self.task not in TASKS:
+            raise ValueError(f"unknown task {self.task!r}; use one of: {', '.join(TASKS)}")
+        if self.ls not in LS_CHOICES:
+            raise ValueError(f"unknown --ls {self.ls!r}; use one of: {', '.join(LS_CHOICES)}")
+        if self.ls != "fusion" and self.task == "maze":
+            raise ValueError("the maze needs LS fusion (hierarchy and planning): drop --ls")
+        if sum(n for _, n in self.stages) != self.episodes:
+            raise ValueError(f"episodes={self.episodes} differs from the stages' total")
         if self.dof not in DOF_NAMES:
             known = ", ".join(map(str, DOF_NAMES))
             raise ValueError(f"unknown DoF configuration {self.dof!r}; use one of: {known}")
@@ -107,16 +145,45 @@ class RunConfig:
 PRESETS = ("paper", "smoke")
 
 
-def preset(name: str, **overrides: Any) -> RunConfig:
-    """A named preset with overrides (top-level fields only)."""
-    if name == "paper":
-        return RunConfig(preset="paper", **overrides)
-    if name == "smoke":
-        base: dict[str, Any] = {
-            "episodes": 4,
-            "tasks": TaskConfig(max_time=1.0),
-            "preset": "smoke",
-        }
-        base.update(overrides)
-        return RunConfig(**base)
-    raise ValueError(f"unknown preset {name!r}; use one of: {', '.join(PRESETS)}")
+#: The smoke preset's HumanoidMaze: every LS gets its chance in a few seconds of CPU.
+SMOKE_SEQUENCE = (("crawl", 16), ("turn-left", 8), ("turn-right", 8), ("maze", 4))
+
+
+def _truncate(stages: tuple[tuple[str, int], ...], n: int) -> tuple[tuple[str, int], ...]:
+    out, left = [], n
+    for task, k in stages:
+        if left <= 0:
+            break
+        out.append((task, min(k, left)))
+        left -= k
+    return tuple(out)
+
+
+def preset(name: str, task: str = "crawl", episodes: int | None = None,
+           **overrides: Any) -> RunConfig:
+    """A named preset ("paper" or "smoke") for ``task``, with top-level overrides.
+
+    ``episodes`` for the maze runs the first ``episodes`` of the sequence; for a primitive task
+    it is the stage's length (paper: 1500 for crawl, 1000 for the turns)."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; use one of: {', '.join(PRESETS)}")
+    smoke = name == "smoke"
+    base: dict[str, Any] = {"preset": name}
+    if smoke:
+        base.update(
+            tasks=TaskConfig(max_time=0.5),
+            fusion=FusionConfig(n_lsbh=2, n_lssp=2, alpha_r=0.5, sigma_th=0.95, tau_lsd0=1.0),
+            maze=MazeConfig(max_time=2.0, subtask_durations=(
+                ("crawl", 0.4), ("turn-left", 0.4), ("turn-right", 0.4))),
+            dyna=DynaConfig(n_planning=5, alpha_p=0.1, p_min=0.1, alpha_m=0.1),
+        )
+    if task == "maze":
+        stages = SMOKE_SEQUENCE if smoke else PAPER_SEQUENCE
+        if episodes is not None:
+            stages = _truncate(stages, episodes)
+    else:
+        default = dict(PAPER_SEQUENCE).get(task, 1500) if not smoke else 8
+        stages = ((task, default if episodes is None else episodes),)
+    base.update(task=task, stages=stages, episodes=sum(n for _, n in stages))
+    base.update(overrides)
+    return RunConfig(**base)

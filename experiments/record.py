@@ -4,7 +4,9 @@
   ``command``, ``step_function``, ``schema``;
 - ``episodes``: one row per episode (see EPISODE_DTYPE);
 - ``modules``: one row per behavior module ever kept (removed episode −1 while alive);
-- ``selection``: one row per (selection event, candidate module) with its UCB and probability.
+- ``selection``: one row per (selection event, candidate module) with its UCB and probability;
+- ``poses/ep<episode>`` (optional, Fig. 7): body poses (n, 18, 7) with attributes ``dt`` and
+  ``walls`` (JSON top-view segments), by ``Recorder.add_poses``.
 """
 
 from __future__ import annotations
@@ -13,10 +15,10 @@ import json
 import platform
 import subprocess
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from importlib import metadata
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import h5py
 import numpy as np
@@ -161,6 +163,33 @@ class Recorder:
             row["removed"] = episode
             ds[i] = row
 
+    def add_poses(
+        self,
+        episode: int,
+        frames: np.ndarray,
+        dt: float,
+        walls: Sequence[tuple[tuple[float, float], tuple[float, float]]],
+    ) -> None:
+        """Store one episode's body poses as ``poses/ep<episode>`` (for Fig. 7).
+
+        ``frames``: (n, links, 7), per link the position and quaternion (x, y, z, qw, qx, qy,
+        qz) every ``dt`` seconds; ``walls``: the arena's walls as top-view segments
+        ((x1, y1), (x2, y2)).
+        """
+        frames = np.asarray(frames, dtype=np.float64)
+        if frames.ndim != 3 or frames.shape[0] == 0 or frames.shape[2] != 7:
+            raise ValueError(f"poses of shape {frames.shape}: (n >= 1, links, 7) expected")
+        if not dt > 0:
+            raise ValueError(f"dt={dt!r} must be positive")
+        segments = [[[float(v) for v in a], [float(v) for v in b]] for a, b in walls]
+        group = self.f.require_group("poses")
+        name = f"ep{int(episode)}"
+        if name in group:
+            del group[name]
+        ds = group.create_dataset(name, data=frames, compression="gzip", shuffle=True)
+        ds.attrs["dt"] = float(dt)
+        ds.attrs["walls"] = json.dumps(segments)
+
     def truncate(self, n_episodes: int) -> None:
         """Drop episode rows (and selection/module rows) beyond a checkpoint (resume)."""
         ep = self.f["episodes"]
@@ -215,3 +244,39 @@ def read_table(path: Path, table: str = "episodes") -> np.ndarray:
 def read_config(path: Path) -> dict[str, Any]:
     with open_run(path) as f:
         return json.loads(f.attrs["config"])
+
+
+class PoseRecord(NamedTuple):
+    """One episode's recorded body poses (see ``Recorder.add_poses``)."""
+
+    episode: int
+    frames: np.ndarray  # (n, links, 7): x, y, z, qw, qx, qy, qz
+    dt: float
+    walls: list[tuple[tuple[float, float], tuple[float, float]]]
+
+
+def read_poses(path: Path, episode: int | None = None) -> PoseRecord | None:
+    """The poses of ``episode`` (None: the last recorded episode; None if there are none)."""
+    with open_run(path) as f:
+        return poses_in(f, episode)
+
+
+def poses_in(f: h5py.File, episode: int | None = None) -> PoseRecord | None:
+    """As :func:`read_poses`, from an open run file."""
+    group = f.get("poses")
+    names = list(group) if group is not None else []
+    recorded = sorted(int(k[2:]) for k in names if k.startswith("ep") and k[2:].isdigit())
+    if episode is None:
+        if not recorded:
+            return None
+        episode = recorded[-1]
+    elif episode not in recorded:
+        raise RecordError(f"{f.filename}: no poses recorded for episode {episode} "
+                          f"(recorded: {recorded or 'none'})")
+    try:
+        ds = group[f"ep{episode}"]
+        walls = [(tuple(a), tuple(b)) for a, b in json.loads(ds.attrs["walls"])]
+        return PoseRecord(episode, ds[...], float(ds.attrs["dt"]), walls)
+    except (OSError, KeyError, ValueError) as e:
+        raise RecordError(f"{f.filename}: damaged poses of episode {episode} "
+                          f"({e.__class__.__name__})") from None

@@ -19,6 +19,7 @@ import numpy as np
 from experiments import checkpoint
 from experiments.config import RunConfig
 from experiments.record import TABLES, Recorder, git_commit, versions
+from lsf.engine import Fusion
 from lsf.single_ls import SingleLS
 from robot.sim import Simulator
 from tasks import make_task
@@ -51,9 +52,19 @@ class Progress:
         )
 
 
-def make_agent(config: RunConfig) -> SingleLS:
-    task = make_task(config.task, config.tasks)
-    return SingleLS(config, task)
+def make_agent(config: RunConfig) -> SingleLS | Fusion:
+    if config.ls == "fusion":
+        return Fusion(config)
+    return SingleLS(config, make_task(config.task, config.tasks))
+
+
+def record_events(rec: Recorder, events: list[tuple[str, dict[str, Any]]]) -> None:
+    """Module creations, removals and selection events, as the agent reports them."""
+    for table, row in events:
+        if table == "removed":
+            rec.set_module_removed(row["id"], row["episode"])
+        else:
+            rec.append(table, row)
 
 
 def same_run(saved: dict[str, Any], config: RunConfig) -> bool:
@@ -116,6 +127,7 @@ def run(
         for ep in range(start, config.episodes):
             t0 = time.perf_counter()
             res, row = agent.episode(sim, rng)
+            record_events(rec, agent.drain_events())
             row.update(
                 episode=ep, **{"return": res.ret}, R=res.R, duration=res.duration,
                 actions=res.actions, steps=res.steps, wall_s=time.perf_counter() - t0,

@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from lsf.learners.dcob import execute
+from lsf.learners.dyna import DynaMG
 from lsf.learners.ngnet import NGnet
 from lsf.learners.qlambda import PengQLambda, QLambdaConfig
 from lsf.learners.wirefitting import WireFitting
@@ -191,3 +192,76 @@ class WfDcobModule:
         bfs = NGnet.from_state_dict({k[4:]: v for k, v in state.items() if k.startswith("bfs/")})
         return cls(dof_config(int(state["dof"])), bfs, learner, bool(state["abbreviation"]),
                    float(state["abbreviation_scale"]))
+
+
+@dataclass
+class DynaModule:
+    """Dyna-MG with Q(λ) on a discrete action space H of subtasks (LS-planning, paper §3.4).
+
+    Its features are an NGnet over the task's own state (the maze: x, y, cos ψ, sin ψ); its
+    action h runs subtask ``actions[h]`` through ``execute`` (LS-hierarchy, §3.5), which the
+    engine supplies, and its reward is the task's reward over that high-level action.
+    """
+
+    bfs: NGnet
+    dyna: DynaMG
+    actions: tuple[str, ...]
+    observe_state: Callable[[Simulator], np.ndarray]
+
+    def observe(self, sim: Simulator) -> np.ndarray:
+        return self.bfs.features(self.observe_state(sim))
+
+    def run_episode(
+        self,
+        sim: Simulator,
+        task: Task,
+        rng: np.random.Generator,
+        execute: Callable[[Simulator, int, np.random.Generator], EpisodeResult],
+        learn: bool = True,
+    ) -> EpisodeResult:
+        """One episode: choose h, run the subtask, learn from the task's reward, repeat."""
+        task.start(sim)
+        p0, _ = sim.base_pose()
+        psi0 = psi = sim.heading()
+        turn = 0.0
+        phi = self.observe(sim)
+        dyna = self.dyna
+        h = dyna.start_episode(phi, rng)
+        n_actions = 0
+        diverged = goal = False
+        while True:
+            sub = execute(sim, h, rng)
+            n_actions += 1
+            if sub.diverged:
+                dyna.abort_episode()
+                diverged = True
+                break
+            r = task.goal_reward(sim)
+            phi = self.observe(sim)
+            new_psi = sim.heading()
+            turn += math.remainder(new_psi - psi, 2 * math.pi)
+            psi = new_psi
+            over, goal = task.done(sim)
+            if over:
+                if learn:
+                    dyna.end_episode(r, phi, terminal=goal, duration=sub.duration)
+                else:
+                    dyna.abort_episode()
+                break
+            h = dyna.step(r, phi, rng, duration=sub.duration) if learn else dyna.select(phi, rng)
+        p1, _ = sim.base_pose()
+        forward = np.array([math.cos(psi0), math.sin(psi0)])
+        t = sim.time - task.t_start
+        return EpisodeResult(
+            ret=task.sum_r, R=task.sum_r / t if t > 0 else 0.0, duration=t, actions=n_actions,
+            steps=sim.physics_steps, displacement=float((p1 - p0)[:2] @ forward), turn=turn,
+            diverged=diverged, goal=goal,
+        )
+
+    def state_dict(self) -> dict[str, np.ndarray]:
+        out: dict[str, Any] = {f"dyna/{k}": v for k, v in self.dyna.state_dict().items()}
+        out.update({f"bfs/{k}": v for k, v in self.bfs.state_dict().items()})
+        return out
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        self.dyna.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("dyna/")})

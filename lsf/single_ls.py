@@ -35,6 +35,9 @@ class SingleLS:
         return [{"id": 0, "task": self.task.name, "ls": "scratch", "source": -1,
                  "u_space": name, "x_space": name, "created": 0, "removed": -1}]
 
+    def drain_events(self) -> list[tuple[str, dict[str, Any]]]:
+        return []  # one module, in modules_table(); no selection
+
     def episode(self, sim: Simulator, rng: np.random.Generator) -> tuple[EpisodeResult, dict]:
         res = self.module.run_episode(sim, self.task, rng)
         row = {"task": self.task.name, "task_episode": self.n_episodes, "module": 0,

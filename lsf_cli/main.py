@@ -9,7 +9,7 @@ from pathlib import Path
 
 import click
 
-from experiments.config import PRESETS, PhysicsConfig, preset
+from experiments.config import PRESETS, TASKS, PhysicsConfig, preset
 from robot.dof import all_configs
 from robot.model import HEAD, HUMANOID
 from robot.sim import STEP_FUNCTIONS
@@ -88,15 +88,12 @@ from lsf_cli.bench import bench  # noqa: E402
 cli.add_command(bench)
 
 
-TASK_CHOICES = ("crawl", "turn-left", "turn-right")
-
-
 @cli.command("run")
 @click.argument("task", metavar="TASK")
-@click.option("--ls", "ls", default="scratch", show_default=True,
-              help="Learning strategy of the single-LS agent (scratch).")
-@click.option("--dof", type=int, default=3, show_default=True,
-              help="DoF configuration of the single-LS agent: 3, 4, 5, 6 or 7.")
+@click.option("--ls", "ls", default="fusion", show_default=True,
+              help="fusion (LS fusion), or scratch (the single-LS agent on --dof).")
+@click.option("--dof", type=int, default=None,
+              help="DoF configuration of the single-LS agent: 3, 4, 5, 6 or 7 (default 3).")
 @click.option("--episodes", type=int, default=None, help="Episodes to run (preset's default).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (>= 0).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
@@ -108,25 +105,34 @@ TASK_CHOICES = ("crawl", "turn-left", "turn-right")
 @click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
 @click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
 @click.option("--checkpoint-every", type=int, default=10, show_default=True)
-def run_cmd(task: str, ls: str, dof: int, episodes: int | None, seed: int, out: Path | None,
+def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
             preset_name: str, step_function: str, resume: bool, force: bool,
             checkpoint_every: int) -> None:
-    """Run TASK (crawl, turn-left, turn-right) and record it to an HDF5 run file."""
+    """Run TASK and record it to an HDF5 run file.
+
+    TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
+    sequence (crawl 0–1499, turn-left 1500–2499, turn-right 2500–3499, maze 3500–3999).
+    """
     from experiments.runner import Progress, RunExists, run
 
-    if task not in TASK_CHOICES:
-        raise UsageError(f"unknown task {task!r}; use one of: {', '.join(TASK_CHOICES)}")
+    if task not in TASKS:
+        raise UsageError(f"unknown task {task!r}; use one of: {', '.join(TASKS)}")
     if checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every {checkpoint_every} must be at least 1")
+    if dof is not None and ls == "fusion":
+        raise UsageError("--dof applies to the single-LS agent only: add --ls scratch")
+    if episodes is not None and episodes < 1:
+        raise UsageError(f"--episodes {episodes} must be at least 1")
+    if seed < 0:
+        raise UsageError(f"--seed {seed} must be a non-negative integer")
+    dof = 3 if dof is None else dof
     try:
-        overrides = {"task": task, "ls": ls, "dof": dof, "seed": seed,
-                     "physics": PhysicsConfig(step_function=step_function)}
-        if episodes is not None:
-            overrides["episodes"] = episodes
-        config = preset(preset_name, **overrides)
+        config = preset(preset_name, task=task, episodes=episodes, ls=ls, dof=dof, seed=seed,
+                        physics=PhysicsConfig(step_function=step_function))
     except ValueError as e:
         raise UsageError(str(e)) from None
-    out = out or Path("runs") / f"{task}-{ls}-{dof}dof-s{seed}.h5"
+    tag = f"{ls}-{dof}dof" if ls != "fusion" else "fusion"
+    out = out or Path("runs") / f"{task}-{tag}-s{seed}.h5"
     try:
         run(config, out, resume=resume, force=force, checkpoint_every=checkpoint_every,
             command=" ".join(["lsf", *sys.argv[1:]]),
@@ -134,6 +140,12 @@ def run_cmd(task: str, ls: str, dof: int, episodes: int | None, seed: int, out: 
     except (RunExists, ValueError, FileNotFoundError, PermissionError) as e:
         raise UsageError(str(e)) from None
     click.echo(f"wrote {out}")
+
+
+from lsf_cli.results import plot, show  # noqa: E402
+
+cli.add_command(plot)
+cli.add_command(show)
 
 
 def main() -> None:

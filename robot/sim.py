@@ -203,7 +203,7 @@ class Simulator:
         self._taus = [0.0] * self.n_joints
 
     # ---------------------------------------------------------------- building
-    def _build(self) -> _World:
+    def _build(self, wall_boxes: tuple[tuple[float, ...], ...]) -> _World:
         m = self.model
         _RETIRED_WORLDS.clear()
         world = ode.World()
@@ -257,7 +257,7 @@ class Simulator:
         floor.setCategoryBits(floor_bit)
         floor.setCollideBits(robot_bits)  # never the walls
         walls = []
-        for cx, cy, cz, lx, ly, lz, yaw in self.config.walls:
+        for cx, cy, cz, lx, ly, lz, yaw in wall_boxes:
             w = ode.GeomBox(space, lengths=(lx, ly, lz))
             w.setPosition((cx, cy, cz))
             w.setQuaternion((math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)))
@@ -266,14 +266,19 @@ class Simulator:
             walls.append(w)
         return _World(world, space, ode.JointGroup(), bodies, geoms, joints, floor, walls)
 
-    def reset(self, pose: str | Pose = "lying") -> None:
-        """Rebuild the world standing at rest, then impose ``pose`` kinematically (§2)."""
+    def reset(
+        self, pose: str | Pose = "lying", walls: tuple[tuple[float, ...], ...] | None = None
+    ) -> None:
+        """Rebuild the world standing at rest, then impose ``pose`` kinematically (§2).
+
+        ``walls`` (boxes as in SimConfig.walls) replace the config's walls for this episode.
+        """
         if isinstance(pose, str):
             pose = self.model.pose(pose)
         if len(pose.q) != self.n_joints:
             raise ValueError(f"pose {pose.name!r} has {len(pose.q)} joint angles, need 17")
         _LIBODE.dRandSetSeed(ODE_RAND_SEED)
-        w = self._w = self._build()
+        w = self._w = self._build(self.config.walls if walls is None else walls)
         for body, (p, r) in zip(w.bodies, forward_kinematics(self.model, pose), strict=True):
             body.setPosition(tuple(p))
             body.setQuaternion(rot_to_quat(r))
@@ -281,6 +286,7 @@ class Simulator:
         self.physics_steps = 0
         self.ode_seconds = 0.0
         self._filter_zi = None
+        self._touch_log.clear()
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark[:] = False
         self._bind_hot_path(w)

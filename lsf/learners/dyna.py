@@ -3,6 +3,14 @@
 
 Per action end, in this order (§5 [D]): model update -> Q(lambda) update -> queue inserts ->
 planning sweep -> only then choose the next action with the updated theta.
+
+Observed behaviour (tests/test_learners.py, an 11x11-BF point maze): the models start at
+F = 0 and learn by LMS, so a column F_a[:, j] reaches its full mass only after some
+1/(alpha_m phi_j^2) visits of (j, a). Until then planning backs theta_a(j) up towards an
+underestimate of gamma V(next). With alpha_m = 0.1 (the maze setting, §5 [D]) that held for
+the whole short run, and Dyna was no faster than plain Q(lambda). Nor was it faster under
+Boltzmann exploration at tau0 = 2, where the first episodes are mostly random. Planning
+clearly paid off with alpha_m = 1 and nearly greedy exploration.
 """
 
 from __future__ import annotations
@@ -204,6 +212,18 @@ class DynaMG:
         self.learner.finish_episode()
         self._phi = None
         return d_q
+
+    def select(self, phi: np.ndarray, rng: np.random.Generator) -> int:
+        """Choose the next action without learning (a frozen module, or evaluation)."""
+        a = self.learner.select(phi, rng)
+        self._phi = np.array(phi, dtype=float)
+        return a
+
+    def abort_episode(self) -> None:
+        """End the episode without an update (no valid next state, e.g. the physics diverged);
+        N += 1."""
+        self.learner.finish_episode()
+        self._phi = None
 
     def _learn(
         self,

@@ -90,6 +90,11 @@ class PengQLambda:
         self.action: Any = None  # the action being executed (chosen at the last decision)
         self.td_error = 0.0  # last dQ
 
+    @property
+    def g_old(self) -> np.ndarray | None:
+        """The clipped gradient of Q at the running (x, a) (read it, do not write it)."""
+        return self._g_old
+
     # ------------------------------------------------------------------ schedules
     @property
     def alpha(self) -> float:

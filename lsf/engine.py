@@ -1,0 +1,279 @@
+"""The LS fusion engine: Algorithm 1 of the paper, one episode at a time, over a task sequence.
+
+Per task T (episode counter n_T, 0-based, A2): every N_LSSp episodes the supplementary LSs run
+(LS-hierarchy); every N_LSBh episodes the behavior LSs propose new modules for every space pair
+of T, UCB-Boltzmann selection picks B_next from B_T ∪ B_new, only a selected new module joins
+B_T, and B_T is capped at 20 by removing the lowest-UCB module other than B_next (footnote 1).
+The episode runs with B_next, which learns; then its reward statistics are updated (eqs. 1–2).
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from experiments.config import RunConfig
+from lsf.learners.dyna import DynaMG
+from lsf.learners.ngnet import NGnet
+from lsf.module import DynaModule, EpisodeResult, WfDcobModule
+from lsf.select import lowest_ucb_except, select, tau_lsd
+from lsf.stats import RewardStats
+from lsf.strategies.accel import gen_accel
+from lsf.strategies.base import (
+    LS_ACCEL,
+    LS_FREE,
+    LS_HIERARCHY,
+    BehaviorModule,
+    Candidate,
+    Context,
+)
+from lsf.strategies.freeing import gen_free
+from lsf.strategies.hierarchy import HSpace, gen_hierarchy
+from lsf.strategies.planning import gen_planning
+from lsf.strategies.scratch import gen_scratch, qlambda_config
+from robot.dof import dof_config
+from robot.sim import Simulator
+from tasks import make_task
+from tasks.base import Task
+from tasks.maze import Maze, maze_bfs, maze_state
+from tasks.schedule import Schedule
+
+X_MAZE = "maze"
+
+
+@dataclass
+class TaskState:
+    """Per task: B_T, the current module, n_T and the H spaces LS-hierarchy made for it."""
+
+    task: Task
+    pool: list[BehaviorModule] = field(default_factory=list)
+    current: BehaviorModule | None = None
+    n_t: int = 0
+    h_spaces: list[HSpace] = field(default_factory=list)
+
+
+def build_task(name: str, config: RunConfig) -> Task:
+    if name == "maze":
+        return Maze(config=config.tasks, maze=config.maze)
+    return make_task(name, config.tasks)
+
+
+class Fusion:
+    """LS fusion over ``config.stages``; speaks the runner's agent protocol."""
+
+    def __init__(self, config: RunConfig) -> None:
+        self.config = config
+        self.schedule = Schedule.of(config.stages)
+        self.states = {name: TaskState(build_task(name, config)) for name in self.schedule.tasks}
+        self.next_id = 0
+        self.next_h = 0
+        self.episode_index = 0
+        self.selection_event = 0
+        self._events: list[tuple[str, dict[str, Any]]] = []
+        self._maze_bfs: NGnet | None = None
+
+    # ------------------------------------------------------------------ the protocol
+    def modules_table(self) -> list[dict[str, Any]]:
+        return []  # modules appear as they are selected: see drain_events
+
+    def drain_events(self) -> list[tuple[str, dict[str, Any]]]:
+        """Rows for the run file since the last call: ("modules", row), ("selection", row),
+        ("removed", {"id", "episode"})."""
+        out, self._events = self._events, []
+        return out
+
+    def episode(self, sim: Simulator, rng: np.random.Generator) -> tuple[EpisodeResult, dict]:
+        """Lines 1–15 of Algorithm 1 for the task the schedule gives this episode."""
+        name = self.schedule.task_at(self.episode_index)
+        st = self.states[name]
+        fc = self.config.fusion
+        n = st.n_t
+        if n % fc.n_lssp == 0:  # lines 2–3: supplementary LSs
+            self._supplementary(st)
+        if n % fc.n_lsbh == 0 or st.current is None:  # lines 4–12: behavior LSs + selection
+            self._select(st, rng, generate=True)
+        b = st.current
+        assert b is not None
+        if isinstance(b.policy, DynaModule):  # line 13: perform the episode with B_next
+            h_space = self._h_space(st, b.u_space)
+            res = b.policy.run_episode(
+                sim, st.task, rng,
+                lambda s, h, r: self.execute_subtask(s, st.task, h_space, h, r),
+            )
+        else:
+            res = b.policy.run_episode(sim, st.task, rng)
+        b.stats.update(res.R, fc.alpha_r)  # line 15: eqs. 1–2, σ_max
+        row = {"task": name, "task_episode": n, "module": b.id, "ls": b.ls, "dof": b.u_space}
+        st.n_t += 1
+        self.episode_index += 1
+        return res, row
+
+    # ------------------------------------------------------------------ Algorithm 1 parts
+    def _context(self, st: TaskState) -> Context:
+        return Context(st.task.name, st.pool, self.config.learner, self.config.fusion)
+
+    def _supplementary(self, st: TaskState) -> None:
+        """GEN_spl(LS-hier, T) (§3.5): a new H when T's subtasks (by category) changed."""
+        categories = {n: s.task.category for n, s in self.states.items()}
+        pools = {n: s.pool for n, s in self.states.items()}
+        h = gen_hierarchy(st.task.subtask_category, categories, pools, st.h_spaces, self.next_h)
+        if h is not None:
+            st.h_spaces.append(h)
+            self.next_h += 1
+            # a supplementary module: recorded beside the behavior modules, never selected
+            self._events.append(("modules", {
+                "id": self.next_id, "task": st.task.name, "ls": LS_HIERARCHY, "source": -1,
+                "u_space": h.name, "x_space": X_MAZE, "created": self.episode_index,
+                "removed": -1,
+            }))
+            self.next_id += 1
+
+    def _generate(self, st: TaskState) -> list[Candidate]:
+        """B_new: for each (U, X) of T, for each behavior LS (lines 7–10)."""
+        ctx = self._context(st)
+        out: list[Candidate] = []
+        if st.task.subtask_category is None:  # motor tasks: the command pairs (Ũ_d, X_d)
+            for d in self.config.fusion.dof_configs:
+                name = dof_config(d).name
+                out += gen_scratch(ctx, d)
+                out += gen_accel(ctx, name, name)
+                out += gen_free(ctx, d)
+        else:  # [D] §7: the maze's only pairs are (H, X_maze)
+            for h in st.h_spaces:
+                out += gen_planning(ctx, h.name, X_MAZE, h.actions, self.maze_bfs(),
+                                    maze_state, self.config.dyna)
+        return out
+
+    def _select(self, st: TaskState, rng: np.random.Generator, generate: bool) -> None:
+        """UCB-Boltzmann over B_T ∪ B_new (eqs. 3–4); keep a selected new module; cap B_T."""
+        fc = self.config.fusion
+        cands = self._generate(st) if generate else []
+        options: list[BehaviorModule | Candidate] = [*st.pool, *cands]
+        if not options:
+            raise RuntimeError(
+                f"task {st.task.name}: no behavior module exists and no LS applies"
+                + (" (the maze needs trained subtasks: run it as the HumanoidMaze sequence)"
+                   if st.task.subtask_category else "")
+            )
+        ucbs = np.array([o.stats.ucb(fc.f_ucb) for o in options])
+        tau = tau_lsd(st.n_t, fc.tau_lsd0, fc.delta_tau_lsd)
+        idx, probs = select(ucbs, tau, rng)
+        chosen = options[idx]
+        if isinstance(chosen, Candidate):
+            chosen = self._adopt(st, chosen)
+            if len(st.pool) > fc.max_modules:  # footnote 1: never B_next
+                pool_ucbs = np.array([b.stats.ucb(fc.f_ucb) for b in st.pool])
+                gone = st.pool.pop(lowest_ucb_except(pool_ucbs, len(st.pool) - 1))
+                self._events.append(("removed", {"id": gone.id, "episode": self.episode_index}))
+        st.current = chosen
+        event = self.selection_event
+        self.selection_event += 1
+        for i, o in enumerate(options):
+            mid = o.id if isinstance(o, BehaviorModule) else (chosen.id if i == idx else -1)
+            self._events.append(("selection", {
+                "event": event, "episode": self.episode_index, "task": st.task.name,
+                "module": mid, "ls": o.ls, "ucb": ucbs[i], "probability": probs[i],
+                "chosen": i == idx,
+            }))
+
+    def _adopt(self, st: TaskState, c: Candidate) -> BehaviorModule:
+        b = BehaviorModule(self.next_id, st.task.name, c.ls, c.src, c.u_space, c.x_space,
+                           c.build(), c.stats, self.episode_index, c.tau0)
+        self.next_id += 1
+        st.pool.append(b)
+        self._events.append(("modules", {
+            "id": b.id, "task": b.task, "ls": b.ls, "source": -1 if b.src is None else b.src,
+            "u_space": b.u_space, "x_space": b.x_space, "created": b.created, "removed": -1,
+        }))
+        return b
+
+    # ------------------------------------------------------------------ LS-hierarchy at run time
+    def maze_bfs(self) -> NGnet:
+        if self._maze_bfs is None:
+            self._maze_bfs = maze_bfs(self.config.maze)
+        return self._maze_bfs
+
+    def _h_space(self, st: TaskState, name: str) -> HSpace:
+        for h in st.h_spaces:
+            if h.name == name:
+                return h
+        raise KeyError(name)
+
+    def execute_subtask(
+        self, sim: Simulator, parent: Task, h_space: HSpace, h: int, rng: np.random.Generator
+    ) -> EpisodeResult:
+        """Action h of H: LS fusion on subtask S_h from the current state (§6.5, A11): its
+        B_cur, re-selected by UCB-Boltzmann every N_LSBh sub-episodes (no generation), runs for
+        T_sub(h) or until the parent task ends, learns, and updates its statistics."""
+        fc = self.config.fusion
+        sub = self.states[h_space.actions[h]]
+        if sub.current is None or sub.n_t % fc.n_lsbh == 0:
+            self._select(sub, rng, generate=False)
+        b = sub.current
+        assert b is not None
+        stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
+        res = b.policy.run_segment(sim, sub.task, rng, self.config.maze.subtask_duration(
+            sub.task.name), stop)
+        b.stats.update(res.R, fc.alpha_r)
+        sub.n_t += 1
+        return res
+
+    # ------------------------------------------------------------------ (de)serialise
+    def state_dict(self) -> dict[str, np.ndarray]:
+        out: dict[str, Any] = {}
+        for name, st in self.states.items():
+            info = {"n_t": st.n_t, "current": None if st.current is None else st.current.id,
+                    "pool": [b.id for b in st.pool],
+                    "h_spaces": [[h.name, list(h.actions)] for h in st.h_spaces]}
+            out[f"tasks/{name}"] = np.array(json.dumps(info).encode())
+            for b in st.pool:
+                meta = {"id": b.id, "task": b.task, "ls": b.ls, "src": b.src,
+                        "u_space": b.u_space, "x_space": b.x_space, "created": b.created,
+                        "tau0": b.tau0}
+                out[f"modules/{b.id}/meta"] = np.array(json.dumps(meta).encode())
+                for k, v in b.stats.state_dict().items():
+                    out[f"modules/{b.id}/stats/{k}"] = v
+                for k, v in b.policy.state_dict().items():
+                    out[f"modules/{b.id}/policy/{k}"] = v
+        counters = {"next_id": self.next_id, "next_h": self.next_h,
+                    "episode_index": self.episode_index, "selection_event": self.selection_event}
+        out["engine"] = np.array(json.dumps(counters).encode())
+        return out
+
+    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
+        counters = json.loads(bytes(state["engine"]).decode())
+        self.next_id = counters["next_id"]
+        self.next_h = counters["next_h"]
+        self.episode_index = counters["episode_index"]
+        self.selection_event = counters["selection_event"]
+        for name, st in self.states.items():
+            info = json.loads(bytes(state[f"tasks/{name}"]).decode())
+            st.n_t = info["n_t"]
+            st.h_spaces = [HSpace(n, tuple(a)) for n, a in info["h_spaces"]]
+            st.pool = [self._load_module(state, i, st) for i in info["pool"]]
+            by_id = {b.id: b for b in st.pool}
+            st.current = None if info["current"] is None else by_id[info["current"]]
+
+    def _load_module(self, state: dict[str, np.ndarray], mid: int, st: TaskState) -> BehaviorModule:
+        meta = json.loads(bytes(state[f"modules/{mid}/meta"]).decode())
+        prefix = f"modules/{mid}/"
+        sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
+        stats = RewardStats.zero()
+        stats.load_state_dict({k[6:]: v for k, v in sub.items() if k.startswith("stats/")})
+        pol = {k[7:]: v for k, v in sub.items() if k.startswith("policy/")}
+        transfer = meta["ls"] in (LS_ACCEL, LS_FREE)
+        qcfg = qlambda_config(self.config.learner, transfer=transfer)
+        if meta["x_space"] == X_MAZE:
+            h = self._h_space(st, meta["u_space"])
+            bfs = NGnet.from_state_dict({k[4:]: v for k, v in pol.items() if k.startswith("bfs/")})
+            policy: Any = DynaModule(bfs, DynaMG(len(h.actions), bfs.K, self.config.dyna, qcfg),
+                                     h.actions, maze_state)
+            policy.load_state_dict(pol)
+        else:
+            policy = WfDcobModule.from_state_dict(pol, qcfg)
+        return BehaviorModule(meta["id"], meta["task"], meta["ls"], meta["src"], meta["u_space"],
+                              meta["x_space"], policy, stats, meta["created"], meta["tau0"])

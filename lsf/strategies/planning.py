@@ -1,0 +1,52 @@
+"""LS-planning (paper §3.4): a Dyna-MG module with Q(λ) on a discrete action space.
+
+GEN_bhv(LS-pln, U, X, Task) proposes a module when U is discrete (an H built by LS-hierarchy)
+and B_T has no LS-planning module on (U, X). It uses the default BFs of X (the maze's 200 BFs)
+for the value function and the reward and dynamics models. Statistics start at 0 ([D], as
+LS-scratch).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+import numpy as np
+
+from lsf.learners.dyna import DynaConfig, DynaMG
+from lsf.learners.ngnet import NGnet
+from lsf.learners.qlambda import QLambdaConfig
+from lsf.module import DynaModule
+from lsf.stats import RewardStats
+from lsf.strategies.base import LS_PLANNING, Candidate, Context
+from lsf.strategies.scratch import qlambda_config
+from robot.sim import Simulator
+
+
+def planning_module(
+    actions: tuple[str, ...],
+    bfs: NGnet,
+    observe_state: Callable[[Simulator], np.ndarray],
+    dyna: DynaConfig,
+    qcfg: QLambdaConfig,
+) -> DynaModule:
+    return DynaModule(bfs, DynaMG(len(actions), bfs.K, dyna, qcfg), actions, observe_state)
+
+
+def gen_planning(
+    ctx: Context,
+    u_space: str,
+    x_space: str,
+    actions: tuple[str, ...],
+    bfs: NGnet,
+    observe_state: Callable[[Simulator], np.ndarray],
+    dyna: DynaConfig,
+) -> list[Candidate]:
+    """GEN_bhv(LS-pln, H, X, Task) for a discrete space ``u_space`` of ``actions``."""
+    if any(b.ls == LS_PLANNING for b in ctx.on_pair(u_space, x_space)):
+        return []
+    qcfg = qlambda_config(ctx.learner)  # τ0 = 2, δτ = 0.02 ([D] §5: no values in the paper)
+    return [Candidate(
+        LS_PLANNING, None, u_space, x_space, RewardStats.zero(),
+        lambda: planning_module(actions, bfs, observe_state, dyna, qcfg),
+        qcfg.tau0,
+    )]

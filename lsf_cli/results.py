@@ -1,0 +1,107 @@
+"""`lsf plot` (the paper's Figs. 4–7 from run files) and `lsf show` (a run's summary)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+
+from experiments.plots import FIGURES, Run, load_run, plot_runs
+from experiments.record import RecordError
+
+LAST_N = 10  # "last R": the mean of R over a task's last 10 episodes
+
+
+def _first_seen(values: np.ndarray) -> list[str]:
+    """Distinct values in order of first appearance."""
+    _, first = np.unique(values, return_index=True)
+    return [str(values[i]) for i in sorted(first)]
+
+
+def task_lines(run: Run) -> list[str]:
+    """Per task: its episodes and the mean R of its last episodes."""
+    tasks = run.tasks
+    lines = []
+    for task in _first_seen(tasks):
+        R = run.episodes["R"][tasks == task]
+        last = R[-LAST_N:]
+        lines.append(f"  {task:<12} {len(R):>6} episodes   last R {last.mean():+.4f} "
+                     f"(mean of the last {len(last)})")
+    return lines or ["  (no episodes yet)"]
+
+
+def module_lines(run: Run) -> list[str]:
+    """Behavior modules by LS: alive (in the pool) and removed."""
+    mods = run.modules
+    if not len(mods):
+        return ["  (no modules)"]
+    ls = mods["ls"].astype(str)
+    lines = []
+    for name in _first_seen(ls):
+        mine = mods[ls == name]
+        alive = int(np.count_nonzero(mine["removed"] == -1))
+        lines.append(f"  {name:<12} {len(mine):>4} ({alive} alive, {len(mine) - alive} removed)")
+    return lines
+
+
+def summary_lines(run: Run) -> list[str]:
+    """`lsf show`'s text for one run."""
+    attrs = run.attrs
+    configured = run.config.get("episodes", "?")
+    lines = [
+        f"run file       {run.path}",
+        f"command        {attrs.get('command', '?')}",
+        f"step function  {attrs.get('step_function') or '?'}",
+        f"git commit     {attrs.get('git_commit', '?')}",
+        f"seed           {run.config.get('seed', '?')}",
+        f"episodes       {len(run.episodes)} done / {configured} configured",
+        "tasks",
+        *task_lines(run),
+        "modules by LS",
+        *module_lines(run),
+    ]
+    if run.pose_episodes:
+        lines.append(f"poses          episodes {', '.join(map(str, run.pose_episodes))}")
+    return lines
+
+
+def _load(path: Path) -> Run:
+    try:
+        return load_run(path)
+    except RecordError as e:
+        raise click.UsageError(str(e)) from None
+
+
+@click.command("plot")
+@click.argument("runs", metavar="RUN.h5...", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("figures"),
+              show_default=True, help="Directory of the figures (PNG and PDF).")
+@click.option("--fig", "figs", multiple=True, type=click.Choice(FIGURES),
+              help="A figure to make (repeatable); default: every figure the files support.")
+@click.option("--gif", is_flag=True, help="Also animate Fig. 7's poses (needs pillow).")
+def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool) -> None:
+    """Draw the paper's figures 4-7 (PNG and PDF) from run files.
+
+    Fig 4: learning curves of the first five runs; Fig 5: the first run's learning curve and
+    module transitions; Fig 6: the mean return over the runs; Fig 7: snapshots of the last
+    recorded poses (if any run recorded poses)."""
+    try:
+        written = plot_runs(runs, out, figs or FIGURES, gif=gif, echo=click.echo)
+    except RecordError as e:
+        raise click.UsageError(str(e)) from None
+    except OSError as e:
+        raise click.UsageError(f"{out}: cannot write the figures ({e.strerror or e})") from None
+    if not written:
+        raise click.UsageError("nothing to plot: the run files have no episodes (or poses)")
+    for path in written:
+        click.echo(f"wrote {path}")
+
+
+@click.command("show")
+@click.argument("run_file", metavar="F.h5", type=click.Path(dir_okay=False, path_type=Path))
+def show(run_file: Path) -> None:
+    """Summarise a run file (tasks, episodes, modules by LS, last R)."""
+    for line in summary_lines(_load(run_file)):
+        click.echo(line)
