@@ -37,8 +37,10 @@ test: $(STAMP)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 
+# The main job: the whole HumanoidMaze sequence (4000 episodes, ~13+ CPU-hours with dWorldStep).
+# Resumes where a previous `make run` stopped.
 run: $(STAMP)
-	$(LSF) run crawl --ls scratch --dof 3 --episodes 300 --seed $(SEED) --out runs/crawl-scratch-3dof-s$(SEED).h5
+	$(LSF) run maze --seed $(SEED) --out runs/maze-s$(SEED).h5 --resume
 
 # Python simulator vs the pure-C anchor (bench/sim_c.c, built into bench/build/): ~3-5 min.
 # Many short interleaved Python/C pairs: the host is noisy, ratios are taken pair by pair.

@@ -103,3 +103,71 @@ def write_summary(run_path: Path, out_json: Path, window: int = 50) -> dict[str,
     out_json.parent.mkdir(parents=True, exist_ok=True)
     out_json.write_text(json.dumps(summary, indent=2) + "\n")
     return summary
+
+
+def compare_fusion(fusion_path: Path, baseline_path: Path, window: int = 100) -> dict[str, Any]:
+    """The fusion benchmark's figures: the fusion run against the best single-LS baseline."""
+    fus = summarize(fusion_path, window)
+    base = summarize(baseline_path, window)
+    if fus["step_function"] != base["step_function"]:
+        raise ValueError(f"step functions differ ({fus['step_function']} vs "
+                         f"{base['step_function']}): never compare the two")
+    with open_run(fusion_path) as f:
+        ep = f["episodes"][...]
+        mods = f["modules"][...]
+    behaviour = mods[mods["ls"] != b"hierarchy"]
+    created: dict[str, int] = {}
+    for ls in behaviour["ls"]:
+        created[ls.decode()] = created.get(ls.decode(), 0) + 1
+    selected: dict[str, int] = {}
+    for ls in ep["ls"]:
+        selected[ls.decode()] = selected.get(ls.decode(), 0) + 1
+    return {
+        "fusion": fus,
+        "baseline": base,
+        "step_function": fus["step_function"],
+        "episodes": fus["episodes"],
+        f"first{window}_R": fus[f"first{window}_R"],
+        f"last{window}_R": fus[f"last{window}_R"],
+        f"baseline_first{window}_R": base[f"first{window}_R"],
+        f"baseline_last{window}_R": base[f"last{window}_R"],
+        "dof_configs_created": sorted(
+            {u.decode() for u in behaviour["u_space"] if u.endswith(b"dof")},
+            key=lambda s: int(s[: -len("dof")]),
+        ),
+        "ls_created": created,
+        "ls_selected": selected,
+        "modules_created": int(len(behaviour)),
+    }
+
+
+def plot_fusion(fusion_path: Path, baseline_path: Path, out_json: Path) -> list[Path]:
+    """Learning curves of both runs, and the module transition of the fusion run (Fig 5)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from experiments.plots import load_run, make_fig5, save_figure
+
+    out_json = Path(out_json)
+    curve = out_json.with_name(out_json.stem + "-curve.png")
+    fig, ax = plt.subplots(figsize=(8, 4))
+    for path, label in ((fusion_path, "LS fusion"), (baseline_path, "single LS (baseline)")):
+        with open_run(path) as f:
+            ep = f["episodes"][...]
+        k = min(20, len(ep))
+        ax.plot(ep["episode"], ep["R"], ".", ms=2, alpha=0.3)
+        if k:
+            ax.plot(ep["episode"][k - 1 :], np.convolve(ep["R"], np.ones(k) / k, "valid"),
+                    label=f"{label}, running mean ({k})")
+    ax.axhline(0, color="k", lw=0.5)
+    ax.set_xlabel("episode")
+    ax.set_ylabel("R = Σr/T [1/s]")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(curve, dpi=110)
+    plt.close(fig)
+    fig5 = save_figure(make_fig5(load_run(fusion_path)), out_json.parent,
+                       out_json.stem + "-modules")
+    return [curve, *[p for p in fig5 if str(p).endswith(".png")]]

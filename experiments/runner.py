@@ -67,10 +67,22 @@ def record_events(rec: Recorder, events: list[tuple[str, dict[str, Any]]]) -> No
             rec.append(table, row)
 
 
+#: Fields that may change when a run is continued (--episodes may grow).
+GROWABLE = ("episodes", "stages")
+
+
 def same_run(saved: dict[str, Any], config: RunConfig) -> bool:
-    """Whether ``config`` continues the run saved with ``saved``: equal except ``episodes``."""
+    """Whether ``config`` continues the run saved with ``saved``: equal except ``episodes`` (and
+    the stages that follow from it). Fields absent from ``saved`` (added to the config after the
+    run started) take their defaults and are not compared."""
     now = json.loads(json.dumps(config.to_dict()))
-    return {**saved, "episodes": 0} == {**now, "episodes": 0}
+    if saved.get("ls") == "fusion" and "stages" in saved:
+        done = [tuple(s) for s in saved["stages"]]
+        grown = [tuple(s) for s in now["stages"]]
+        if grown[: len(done) - 1] != done[:-1] or grown[len(done) - 1][0] != done[-1][0]:
+            return False
+    keys = (set(saved) & set(now)) - set(GROWABLE)
+    return all(saved[k] == now[k] for k in keys)
 
 
 def _tables_of(rec: Recorder) -> dict[str, np.ndarray]:

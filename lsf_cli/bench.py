@@ -105,3 +105,48 @@ def bench_sim(
         click.echo("\n".join(_table(results)))
     if out is not None:
         click.echo(f"results written to {out}", err=True)
+
+
+@bench.command("learn")
+@click.argument("run_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--window", type=int, default=50, show_default=True,
+              help="Episodes averaged at each end (first/last).")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="JSON to write; the learning-curve PNG goes beside it.")
+def bench_learn(run_file: Path, window: int, out: Path | None) -> None:
+    """Summarise a learning run (single-LS agent) as JSON plus a learning-curve PNG."""
+    from experiments.bench_learn import plot_curve, summarize
+    from experiments.record import RecordError
+
+    if window < 1:
+        raise BenchCliError(f"--window {window} must be at least 1")
+    try:
+        summary = summarize(run_file, window)
+    except RecordError as e:
+        raise BenchCliError(str(e)) from None
+    if out is not None:
+        summary["curve_png"] = str(out.with_suffix(".png"))
+        _write_json(out, summary)
+        plot_curve(run_file, out.with_suffix(".png"))
+    click.echo(json.dumps(summary, indent=2))
+
+
+@bench.command("fusion")
+@click.argument("fusion_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("baseline_file", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--window", type=int, default=100, show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="JSON to write; learning-curve and module-transition PNGs go beside it.")
+def bench_fusion(fusion_file: Path, baseline_file: Path, window: int, out: Path | None) -> None:
+    """Compare a fusion run with a single-LS baseline run of the same length and step function."""
+    from experiments.bench_learn import compare_fusion, plot_fusion
+    from experiments.record import RecordError
+
+    try:
+        summary = compare_fusion(fusion_file, baseline_file, window)
+    except (RecordError, ValueError) as e:
+        raise BenchCliError(str(e)) from None
+    if out is not None:
+        summary["pngs"] = [str(p) for p in plot_fusion(fusion_file, baseline_file, out)]
+        _write_json(out, summary)
+    click.echo(json.dumps(summary, indent=2))
