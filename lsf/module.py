@@ -40,6 +40,40 @@ class EpisodeResult:
     goal: bool = False
 
 
+class Odometer:
+    """Displacement along the start heading and the (unwrapped) heading change of an episode."""
+
+    def __init__(self, sim: Simulator) -> None:
+        self.sim = sim
+        self.t0, self.steps0 = sim.time, sim.physics_steps
+        self.p0, _ = sim.base_pose()
+        self.psi0 = self.psi = sim.heading()
+        self.turn = 0.0
+
+    def update(self) -> None:
+        """At every action boundary: accumulate the heading change."""
+        psi = self.sim.heading()
+        self.turn += math.remainder(psi - self.psi, 2 * math.pi)
+        self.psi = psi
+
+    def result(self, task: Task, actions: int, diverged: bool, goal: bool) -> EpisodeResult:
+        sim = self.sim
+        p1, _ = sim.base_pose()
+        forward = np.array([math.cos(self.psi0), math.sin(self.psi0)])
+        t = sim.time - self.t0
+        return EpisodeResult(
+            ret=task.sum_r,
+            R=task.sum_r / t if t > 0 else 0.0,  # §2.2
+            duration=t,
+            actions=actions,
+            steps=sim.physics_steps - self.steps0,
+            displacement=float((p1 - self.p0)[:2] @ forward),
+            turn=self.turn,
+            diverged=diverged,
+            goal=goal,
+        )
+
+
 @dataclass
 class WfDcobModule:
     """WF-DCOB + Peng's Q(λ) on one DoF configuration."""
@@ -122,10 +156,7 @@ class WfDcobModule:
         learn: bool,
         until: Callable[[Simulator], bool] | None = None,
     ) -> EpisodeResult:
-        t0, steps0 = sim.time, sim.physics_steps
-        p0, _ = sim.base_pose()
-        psi0 = psi = sim.heading()
-        turn = 0.0
+        odo = Odometer(sim)
         x, phi = self.observe(sim)
         learner = self.learner
         a = learner.start_episode(phi, rng)
@@ -141,9 +172,7 @@ class WfDcobModule:
                 break
             n_actions += 1
             x, phi = self.observe(sim)
-            new_psi = sim.heading()
-            turn += math.remainder(new_psi - psi, 2 * math.pi)
-            psi = new_psi
+            odo.update()
             over, goal = task.done(sim)
             if not over and until is not None:
                 over = until(sim)
@@ -158,20 +187,7 @@ class WfDcobModule:
                 if learn
                 else learner.select(phi, rng)
             )
-        p1, _ = sim.base_pose()
-        forward = np.array([math.cos(psi0), math.sin(psi0)])
-        t = sim.time - t0
-        return EpisodeResult(
-            ret=task.sum_r,
-            R=task.sum_r / t if t > 0 else 0.0,
-            duration=t,
-            actions=n_actions,
-            steps=sim.physics_steps - steps0,
-            displacement=float((p1 - p0)[:2] @ forward),
-            turn=turn,
-            diverged=diverged,
-            goal=goal,
-        )
+        return odo.result(task, n_actions, diverged, goal)
 
     # ------------------------------------------------------------------ (de)serialise
     def state_dict(self) -> dict[str, np.ndarray]:
@@ -221,9 +237,7 @@ class DynaModule:
     ) -> EpisodeResult:
         """One episode: choose h, run the subtask, learn from the task's reward, repeat."""
         task.start(sim)
-        p0, _ = sim.base_pose()
-        psi0 = psi = sim.heading()
-        turn = 0.0
+        odo = Odometer(sim)
         phi = self.observe(sim)
         dyna = self.dyna
         h = dyna.start_episode(phi, rng)
@@ -238,9 +252,7 @@ class DynaModule:
                 break
             r = task.goal_reward(sim)
             phi = self.observe(sim)
-            new_psi = sim.heading()
-            turn += math.remainder(new_psi - psi, 2 * math.pi)
-            psi = new_psi
+            odo.update()
             over, goal = task.done(sim)
             if over:
                 if learn:
@@ -249,14 +261,7 @@ class DynaModule:
                     dyna.abort_episode()
                 break
             h = dyna.step(r, phi, rng, duration=sub.duration) if learn else dyna.select(phi, rng)
-        p1, _ = sim.base_pose()
-        forward = np.array([math.cos(psi0), math.sin(psi0)])
-        t = sim.time - task.t_start
-        return EpisodeResult(
-            ret=task.sum_r, R=task.sum_r / t if t > 0 else 0.0, duration=t, actions=n_actions,
-            steps=sim.physics_steps, displacement=float((p1 - p0)[:2] @ forward), turn=turn,
-            diverged=diverged, goal=goal,
-        )
+        return odo.result(task, n_actions, diverged, goal)
 
     def state_dict(self) -> dict[str, np.ndarray]:
         out: dict[str, Any] = {f"dyna/{k}": v for k, v in self.dyna.state_dict().items()}
