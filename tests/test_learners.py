@@ -146,6 +146,24 @@ def test_wire_fitting_gradient_equals_central_differences(case: str, seed: int) 
         np.testing.assert_array_equal(g_u[k], 0.0)
 
 
+@pytest.mark.parametrize("seed", [0, 1])
+def test_wire_fitting_gradient_with_an_action_metric_equals_central_differences(
+    seed: int,
+) -> None:
+    """LS-freeing gives wire-fitting an action metric M (||a - U_i||_M^2): still exact."""
+    rng = np.random.default_rng(seed)
+    wf = random_wf(rng)
+    a_mat = rng.normal(size=(wf.action_dim, wf.action_dim))
+    wf.metric = a_mat @ a_mat.T + 0.5 * np.eye(wf.action_dim)  # symmetric positive definite
+    phi = random_phi(rng, wf.n_features)
+    a = wf.U[rng.integers(wf.n_wires)] + rng.normal(scale=0.05, size=wf.action_dim)
+    g = wf.grad(phi, a)
+    fd = central_differences(wf, phi, a, h=1e-6)
+    assert np.linalg.norm(g - fd) < 1e-5 * np.linalg.norm(fd)
+    restored = WireFitting.from_state_dict(wf.state_dict())
+    assert restored.q(phi, a) == wf.q(phi, a)
+
+
 def test_greedy_action_value_is_v_and_q_never_exceeds_v() -> None:
     rng = np.random.default_rng(3)
     wf = random_wf(rng)

@@ -55,6 +55,7 @@ class WireFitting:
         radii: np.ndarray,
         c: float = DEFAULT_C,
         eps: float = DEFAULT_EPS,
+        metric: np.ndarray | None = None,
     ) -> None:
         theta = np.asarray(theta, dtype=float)
         u = np.asarray(u, dtype=float)
@@ -74,6 +75,11 @@ class WireFitting:
             raise ValueError("g_range rows must be (low, high)")
         self.c = float(c)
         self.eps = float(eps)
+        #: Action metric M of ||a - U_i||_M^2 (None: the identity, SkyAI's). [D] LS-freeing sets
+        #: it so that distances between mapped actions equal the source's (eqs. 9–10 exact).
+        self.metric = None if metric is None else np.array(metric, dtype=float)
+        if self.metric is not None and self.metric.shape != (1 + d, 1 + d):
+            raise ValueError(f"metric must be ({1 + d}, {1 + d}), got {self.metric.shape}")
 
     # ------------------------------------------------------------------ construction
     @classmethod
@@ -119,6 +125,7 @@ class WireFitting:
             radii=state["radii"],
             c=float(state["c"]),
             eps=float(state["eps"]),
+            metric=state.get("metric"),
         )
 
     # ------------------------------------------------------------------ shapes
@@ -155,7 +162,10 @@ class WireFitting:
         q = self.theta @ phi
         m = int(np.argmax(q))
         diff = self.U - np.asarray(a, dtype=float)
-        dist = np.einsum("ij,ij->i", diff, diff)
+        if self.metric is None:
+            dist = np.einsum("ij,ij->i", diff, diff)
+        else:
+            dist = np.einsum("ij,ij->i", diff @ self.metric, diff)
         inv_d = 1.0 / (dist + self.c * (q[m] - q) + self.eps)
         s = float(inv_d.sum())
         return Interpolation(q, m, inv_d, s, float(q @ inv_d) / s)
@@ -195,6 +205,8 @@ class WireFitting:
         np.multiply.outer(dq, phi, out=g_theta)
         g_u = out[w * k :].reshape(self.U.shape)
         np.subtract(self.U, np.asarray(a, dtype=float), out=g_u)
+        if self.metric is not None:
+            g_u[...] = g_u @ self.metric  # d||U_j - a||_M^2 / dU_j = 2 M (U_j - a)
         g_u *= ((2.0 / s) * inv_d2 * (qa - q))[:, None]
         return out
 
@@ -251,6 +263,7 @@ class WireFitting:
             "radii": self.radii.copy(),
             "c": np.array(self.c),
             "eps": np.array(self.eps),
+            **({} if self.metric is None else {"metric": self.metric.copy()}),
         }
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
@@ -262,3 +275,5 @@ class WireFitting:
         load_into(self.radii, state["radii"], "radii")
         self.c = float(state["c"])
         self.eps = float(state["eps"])
+        metric = state.get("metric")
+        self.metric = None if metric is None else np.array(metric, dtype=float)

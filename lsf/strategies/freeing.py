@@ -5,6 +5,8 @@ and each trained-enough B_src on F's source spaces with no LS-free child on (Ũ,
 new module gets the freeing matrices D_U = C_U,dst^# C_U,src and D_X = C_X,dst C_X,src^# (eq. 7),
 BFs μ' = D_X μ, Σ' = D_X Σ D_X^T (eq. 8) regularised along the new directions (A6), and wires
 θ' = θ, U' = (g, D_U q_trg) (eqs. 9–10); I_R is unchanged and statistics are copied (A5).
+Two choices make the transfer exact rather than "almost" [D]: the wire-fitting action metric is
+carried over (``freed_metric``), and the constraint radii cover the stretched targets.
 """
 
 from __future__ import annotations
@@ -47,6 +49,22 @@ def free_bfs(bfs: NGnet, d_x: np.ndarray, src: DofConfig, dst: DofConfig) -> NGn
     return NGnet(mu=mu, dims=t, inv_sigma=np.linalg.inv(cov))
 
 
+def freed_metric(metric: np.ndarray | None, d_u: np.ndarray) -> np.ndarray:
+    """The destination's action metric [D]: M' = P^T M P + (I − D D^#) on the target block, with
+    P = D^# (D = D_U), so that ||D_U Δ||_M' = ||Δ||_M: the wire-fitting distances, hence Q, of
+    mapped actions equal the source's; the new directions get the identity."""
+    n_src, n_dst = d_u.shape[1], d_u.shape[0]
+    m = np.eye(1 + n_src) if metric is None else np.asarray(metric, dtype=float)
+    p = np.linalg.pinv(d_u)  # (n_src, n_dst)
+    out = np.zeros((1 + n_dst, 1 + n_dst))
+    out[0, 0] = m[0, 0]  # g
+    out[0, 1:] = m[0, 1:] @ p
+    out[1:, 0] = out[0, 1:]
+    out[1:, 1:] = p.T @ m[1:, 1:] @ p + (np.eye(n_dst) - d_u @ p)
+    out[np.abs(out) < 1e-12] = 0.0
+    return out
+
+
 def free(src: WfDcobModule, dst: DofConfig, ctx: Context) -> WfDcobModule:
     """Eqs. 7–10 for one source module and one destination configuration."""
     d_u, d_x = freeing(src.dof.d, dst.d)
@@ -59,14 +77,18 @@ def free(src: WfDcobModule, dst: DofConfig, ctx: Context) -> WfDcobModule:
     centres = state["centres"] @ d_u.T
     d_k = bfs.neighbour_distances(range(dst.cp.start, dst.cp.stop))  # in the dest C_p space
     n_i = n_wires // len(d_k)
+    # D_U may stretch offsets (3→5: by √2 along the coupled joints): keep every transferred
+    # target inside its sphere, since ||D_U v|| <= ||D_U||_2 ||v||.
+    radii = np.maximum(np.repeat(d_k, n_i), np.linalg.norm(d_u, 2) * state["radii"])
     wf = WireFitting(
         theta=state["theta"],  # eq. 9
         u=u,
         g_range=state["g_range"],  # I_R unchanged
         centres=centres,
-        radii=np.repeat(d_k, n_i),
+        radii=radii,
         c=float(state["c"]),
         eps=float(state["eps"]),
+        metric=freed_metric(state.get("metric"), d_u),
     )
     learner = PengQLambda(wf, qlambda_config(ctx.learner, transfer=True))  # N_epsB = 0
     return WfDcobModule(dst, bfs, learner, src.abbreviation, src.abbreviation_scale)
