@@ -10,7 +10,7 @@ SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SEED ?= 0
 JOBS ?= $(shell nproc)
 
-.PHONY: setup system test lint run bench plot clean
+.PHONY: setup system test lint run bench plot clean reproduce-10-runs
 
 setup: $(STAMP)
 
@@ -41,6 +41,11 @@ lint: $(STAMP)
 # Resumes where a previous `make run` stopped.
 run: $(STAMP)
 	$(LSF) run maze --seed $(SEED) --out runs/maze-s$(SEED).h5 --resume
+
+# The paper's ten HumanoidMaze runs (seeds 0-9), JOBS at a time (default: every core), resumable
+# (rerun after a stop), then the figures and the maze success count. A run is ~13+ CPU-hours.
+reproduce-10-runs: $(STAMP)
+	$(LSF) reproduce --seeds 0-9 --jobs $(JOBS)
 
 # Python simulator vs the pure-C anchor (bench/sim_c.c, built into bench/build/): ~3-5 min.
 # Many short interleaved Python/C pairs: the host is noisy, ratios are taken pair by pair.

@@ -31,7 +31,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import MaxNLocator
 
-from experiments.record import SCHEMA, TABLES, PoseRecord, RecordError, open_run, poses_in
+from experiments.record import PoseRecord, RecordError, open_run, poses_in
 from robot.model import HUMANOID, Link, Model
 
 FIGURES = ("4", "5", "6", "7")
@@ -60,30 +60,10 @@ class Run:
         return self.episodes["task"].astype(str)
 
 
-def _open_unlocked(path: Path) -> h5py.File | None:
-    """The run file opened without HDF5's file lock (held by `lsf run` while it writes), or None."""
-    try:
-        f = h5py.File(path, "r", locking=False)
-    except (OSError, ValueError):
-        return None
-    if f.attrs.get("schema") != SCHEMA or any(t not in f for t in TABLES):
-        f.close()
-        return None
-    return f
-
-
 @contextmanager
 def open_for_reading(path: Path) -> Iterator[h5py.File]:
-    """:func:`open_run` for reading, also while the run is still being written."""
-    path = Path(path)
-    try:
-        f = open_run(path)
-    except RecordError as err:
-        unlocked = _open_unlocked(path) if path.is_file() else None
-        if unlocked is None:
-            raise err from None
-        f = unlocked
-    with f:
+    """:func:`open_run` for reading (without HDF5's file lock: also while `lsf run` writes)."""
+    with open_run(path) as f:
         yield f
 
 

@@ -154,6 +154,19 @@ class Recorder:
         ds.resize((n + 1,))
         ds[n] = _row(ds.dtype, values)[0]
 
+    def write_table(self, table: str, rows: np.ndarray) -> None:
+        """Replace a table's rows (columns matched by name; missing ones zero)."""
+        ds = self.f[table]
+        rows = np.asarray(rows)
+        if rows.dtype != ds.dtype:
+            conformed = np.zeros(len(rows), dtype=ds.dtype)
+            for name in set(ds.dtype.names) & set(rows.dtype.names or ()):
+                conformed[name] = rows[name]
+            rows = conformed
+        ds.resize((len(rows),))
+        if len(rows):
+            ds[...] = rows
+
     def set_module_removed(self, module_id: int, episode: int) -> None:
         ds = self.f["modules"]
         ids = ds["id"]
@@ -221,12 +234,17 @@ class Recorder:
 
 
 def open_run(path: Path, mode: str = "r") -> h5py.File:
-    """Open an lsf run file, with a one-line error for a missing, foreign or damaged file."""
+    """Open an lsf run file, with a one-line error for a missing, foreign or damaged file.
+
+    Read-only opens (``mode="r"``) skip HDF5's file lock, so that `lsf show` and `lsf plot` can
+    read a run while `lsf run` writes it (the writer flushes after every episode)."""
     path = Path(path)
     if not path.exists():
         raise RecordError(f"{path}: no such run file")
+    if path.is_dir():
+        raise RecordError(f"{path}: a directory, not a run file")
     try:
-        f = h5py.File(path, mode)
+        f = h5py.File(path, mode, locking=False) if mode == "r" else h5py.File(path, mode)
     except OSError as e:
         raise RecordError(f"{path}: not a readable HDF5 file ({e.__class__.__name__}); "
                           "is it truncated?") from None

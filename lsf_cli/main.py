@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import math
+import signal
 import sys
 from pathlib import Path
 
@@ -17,6 +19,21 @@ from robot.sim import STEP_FUNCTIONS
 
 class UsageError(click.UsageError):
     """Bad input: one line naming the problem and the fix; exit code 2."""
+
+    def show(self, file: object = None) -> None:
+        click.echo(f"Error: {self.format_message()}", file=file, err=file is None)  # type: ignore
+
+
+class OneLineErrors(click.Command):
+    """A command whose bad input (click's own checks included) is one line on stderr, exit 2."""
+
+    def make_context(self, *args: object, **kwargs: object) -> click.Context:
+        try:
+            return super().make_context(*args, **kwargs)  # type: ignore[arg-type]
+        except click.UsageError as e:
+            if isinstance(e, UsageError):
+                raise
+            raise UsageError(" ".join(e.format_message().split()), e.ctx) from None
 
 
 @click.group()
@@ -88,13 +105,14 @@ from lsf_cli.bench import bench  # noqa: E402
 cli.add_command(bench)
 
 
-@cli.command("run")
+@cli.command("run", cls=OneLineErrors)
 @click.argument("task", metavar="TASK")
 @click.option("--ls", "ls", default="fusion", show_default=True,
               help="fusion (LS fusion), or scratch (the single-LS agent on --dof).")
 @click.option("--dof", type=int, default=None,
               help="DoF configuration of the single-LS agent: 3, 4, 5, 6 or 7 (default 3).")
-@click.option("--episodes", type=int, default=None, help="Episodes to run (preset's default).")
+@click.option("--episodes", type=int, default=None,
+              help="Episodes to run (the preset's default; with --resume, the run's own).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (>= 0).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Run file (HDF5); default runs/TASK-LS-DOF-sSEED.h5.")
@@ -102,21 +120,33 @@ cli.add_command(bench)
               show_default=True)
 @click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
               show_default=True, help="dWorldStep (faithful) or QuickStep (fast, different).")
-@click.option("--resume", is_flag=True, help="Continue the run in --out from its checkpoint.")
+@click.option("--resume", is_flag=True,
+              help="Continue the run in --out from its checkpoint (rebuilding the file if a kill "
+                   "damaged it); start it if there is none.")
 @click.option("--force", is_flag=True, help="Overwrite --out if it exists.")
-@click.option("--checkpoint-every", type=int, default=10, show_default=True)
+@click.option("--checkpoint-every", type=int, default=10, show_default=True,
+              help="Episodes between checkpoints.")
+@click.option("--record-poses", "record_poses", type=int, multiple=True, metavar="EPISODE",
+              help="Also record the body poses of EPISODE (Fig. 7; repeatable). The last maze "
+                   "episode is always recorded.")
 def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
             preset_name: str, step_function: str, resume: bool, force: bool,
-            checkpoint_every: int) -> None:
+            checkpoint_every: int, record_poses: tuple[int, ...]) -> None:
     """Run TASK and record it to an HDF5 run file.
 
     TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
     sequence (crawl 0–1499, turn-left 1500–2499, turn-right 2500–3499, maze 3500–3999).
+
+    Ctrl-C stops after the episode in progress, checkpointed (exit 130); a second Ctrl-C
+    stops at once. Continue with the same command and --resume.
     """
-    from experiments.runner import Progress, RunExists, run
+    from experiments.runner import Interrupted, Progress, RunExists, run, saved_config
 
     if task not in TASKS:
         raise UsageError(f"unknown task {task!r}; use one of: {', '.join(TASKS)}")
+    if resume and force:
+        raise UsageError("--resume and --force conflict: resume continues a run, force "
+                         "restarts it")
     if checkpoint_every < 1:
         raise UsageError(f"--checkpoint-every {checkpoint_every} must be at least 1")
     if dof is not None and ls == "fusion":
@@ -126,19 +156,36 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     if seed < 0:
         raise UsageError(f"--seed {seed} must be a non-negative integer")
     dof = 3 if dof is None else dof
+    tag = f"{ls}-{dof}dof" if ls != "fusion" else "fusion"
+    out = out or Path("runs") / f"{task}-{tag}-s{seed}.h5"
+    if resume and episodes is None:
+        saved = saved_config(out)
+        if saved is not None and isinstance(saved.get("episodes"), int):
+            episodes = saved["episodes"]
     try:
         config = preset(preset_name, task=task, episodes=episodes, ls=ls, dof=dof, seed=seed,
                         physics=PhysicsConfig(step_function=step_function))
-    except ValueError as e:
+    except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
-    tag = f"{ls}-{dof}dof" if ls != "fusion" else "fusion"
-    out = out or Path("runs") / f"{task}-{tag}-s{seed}.h5"
+    stopped = ""
     try:
         run(config, out, resume=resume, force=force, checkpoint_every=checkpoint_every,
-            command=" ".join(["lsf", *sys.argv[1:]]),
-            progress=Progress(config.episodes, write=click.echo))
+            command=" ".join(["lsf", *sys.argv[1:]]), progress=Progress(config.episodes),
+            record_poses=record_poses, notify=click.echo)
+    except Interrupted as e:
+        stopped = str(e)
+    except KeyboardInterrupt:  # Ctrl-C before the runner took SIGINT over
+        stopped = "interrupted before the first episode"
     except (RunExists, ValueError, FileNotFoundError, PermissionError) as e:
-        raise UsageError(str(e)) from None
+        raise UsageError(" ".join(str(e).split())) from None
+    except OSError as e:
+        if e.errno == errno.EPIPE:
+            raise
+        raise click.ClickException(f"{out}: {e.strerror or e}") from None
+    if stopped:  # outside the except clause: the traceback (and the simulator) are freed
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # exiting anyway: no traceback on Ctrl-C
+        click.echo(f"lsf run: {stopped}", err=True)
+        sys.exit(130)
     click.echo(f"wrote {out}")
 
 
@@ -146,6 +193,10 @@ from lsf_cli.results import plot, show  # noqa: E402
 
 cli.add_command(plot)
 cli.add_command(show)
+
+from lsf_cli.reproduce import reproduce  # noqa: E402
+
+cli.add_command(reproduce)
 
 
 def main() -> None:

@@ -1,0 +1,125 @@
+"""`lsf reproduce`: the paper's ten maze runs on every core (or a Ray cluster), figures, success."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from experiments.config import PRESETS
+from robot.sim import STEP_FUNCTIONS
+
+MAX_SEEDS = 10_000
+
+
+class UsageError(click.UsageError):
+    """Bad input: one line naming the problem and the fix (as `lsf run`'s); exit code 2."""
+
+    def show(self, file: object = None) -> None:
+        click.echo(f"Error: {self.format_message()}", err=True)
+
+
+class OneLineErrors(click.Command):
+    """Click's own checks (a bad --preset, a --jobs that is no number) as one line too."""
+
+    def make_context(self, *args: object, **kwargs: object) -> click.Context:
+        try:
+            return super().make_context(*args, **kwargs)  # type: ignore[arg-type]
+        except click.UsageError as e:
+            if isinstance(e, UsageError):
+                raise
+            raise UsageError(" ".join(e.format_message().split()), e.ctx) from None
+
+
+def parse_seeds(text: str) -> list[int]:
+    """"0-9", "3", "0,2,5-7" → the seeds in order; ValueError with a one-line reason."""
+    seeds: list[int] = []
+    for part in text.split(","):
+        part = part.strip()
+        lo, dash, hi = part.partition("-")
+        if not lo.strip().isdigit() or (dash and not hi.strip().isdigit()):
+            raise ValueError(f"--seeds {text!r}: give seeds >= 0 as A-B, N or a comma list "
+                             "of them (e.g. 0-9 or 0,3,5-7)")
+        a, b = int(lo), int(hi) if dash else int(lo)
+        if b < a:
+            raise ValueError(f"--seeds {text!r}: the range {part} is empty; write it low-high")
+        if len(seeds) + b - a + 1 > MAX_SEEDS:
+            raise ValueError(f"--seeds {text!r}: more than {MAX_SEEDS} seeds")
+        seeds.extend(range(a, b + 1))
+    repeated = sorted({s for s in seeds if seeds.count(s) > 1})
+    if repeated:
+        raise ValueError(f"--seeds {text!r} gives seed {repeated[0]} twice")
+    return seeds
+
+
+@click.command("reproduce", cls=OneLineErrors)
+@click.option("--seeds", "seeds_text", default="0-9", show_default=True,
+              help="Seeds: a range A-B, a seed, or a comma list of them.")
+@click.option("--jobs", type=int, default=None,
+              help="Runs at a time on this machine (default: one per core); with --ray "
+                   "local, the CPUs of that Ray instance; ignored by a Ray cluster.")
+@click.option("--ray", "ray_address", metavar="ADDRESS", default=None,
+              help="Send the runs to Ray: auto (the cluster `ray start` set up), HOST:PORT of "
+                   "its head, or local (a Ray instance started here). Needs the `ray` extra "
+                   "and a file system shared by every node.")
+@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="paper",
+              show_default=True)
+@click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
+              show_default=True, help="dWorldStep (faithful) or QuickStep (fast, different).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs"),
+              show_default=True, help="Directory of the run files maze-s<seed>.h5 and logs.")
+@click.option("--figures", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("figures"), show_default=True, help="Directory of the figures.")
+def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset_name: str,
+              step_function: str, out: Path, figures: Path) -> None:
+    """Run `lsf run maze` for every seed, all cores busy, then plot them all and print how
+    many runs reached the maze's goal (in one of their last 50 maze episodes).
+
+    Resumable: rerun the same command after a stop; finished runs are skipped and the others
+    continue from their checkpoints. Each run writes its episode lines to OUT/maze-s<seed>.log.
+    A faithful run (preset paper, 4000 episodes) costs ~13 CPU-hours or more."""
+    from experiments.parallel import (
+        LAST_MAZE,
+        RayUnavailable,
+        RunsFailed,
+        RunsInterrupted,
+        run_many,
+        success_count,
+    )
+    from experiments.plots import plot_runs
+    from experiments.record import RecordError
+    from experiments.runner import RunExists
+
+    try:
+        seeds = parse_seeds(seeds_text)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if jobs is not None and jobs < 1:
+        raise UsageError(f"--jobs {jobs} must be at least 1")
+    if ray_address is not None and not ray_address.strip():
+        raise UsageError("--ray needs an address: auto, local or HOST:PORT")
+    try:
+        paths = run_many(seeds, out, preset_name=preset_name, task="maze", jobs=jobs,
+                         ray_address=ray_address, step_function=step_function,
+                         command=" ".join(["lsf", *sys.argv[1:]]), echo=click.echo)
+    except (ValueError, RunExists, RayUnavailable, PermissionError) as e:
+        raise UsageError(str(e)) from None
+    except RunsInterrupted as e:
+        click.echo(f"lsf reproduce: {e}", err=True)
+        sys.exit(130)
+    except RunsFailed as e:
+        raise click.ClickException(str(e)) from None
+    except KeyboardInterrupt:
+        click.echo("lsf reproduce: interrupted; rerun the same command to resume the runs",
+                   err=True)
+        sys.exit(130)
+    try:
+        for path in plot_runs(paths, figures, echo=click.echo):
+            click.echo(f"wrote {path}")
+    except RecordError as e:
+        raise click.ClickException(str(e)) from None
+    except OSError as e:
+        raise UsageError(f"{figures}: cannot write the figures ({e.strerror or e})") from None
+    k = success_count(paths, last=LAST_MAZE, echo=click.echo)
+    click.echo(f"maze success: {k}/{len(paths)}")
