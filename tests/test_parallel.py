@@ -26,6 +26,7 @@ from lsf_cli.reproduce import parse_seeds
 
 SEEDS = (0, 1)
 SMOKE_EPISODES = preset("smoke", task="maze").episodes
+RAY_EPISODES = 6
 TIMING = ("wall_s", "ode_s")  # the only columns that may differ between two runs of a seed
 
 
@@ -54,19 +55,23 @@ def test_pool_writes_one_run_file_per_seed(pool_runs: tuple[list[Path], list[str
 
 def test_ray_writes_the_same_files_as_the_pool(
         pool_runs: tuple[list[Path], list[str]], tmp_path: Path) -> None:
+    """The first RAY_EPISODES of the same smoke runs, on Ray: the same files and rows (a shorter
+    run of a seed is the start of the longer one, so this costs a fraction of the pool's)."""
     pool_paths, _ = pool_runs
     paths = run_many(SEEDS, tmp_path / "ray", preset_name="smoke", task="maze", jobs=2,
-                     ray_address="local", echo=lambda line: None)
+                     ray_address="local", episodes=RAY_EPISODES, echo=lambda line: None)
     assert not ray.is_initialized()  # the local cluster it started is shut down
     assert [p.name for p in paths] == [p.name for p in pool_paths]
     assert sorted(p.name for p in (tmp_path / "ray").glob("*.h5")) == ["maze-s0.h5", "maze-s1.h5"]
     for mine, theirs in zip(paths, pool_paths, strict=True):
-        a, b = read_table(mine), read_table(theirs)
-        assert len(a) == len(b) == SMOKE_EPISODES
+        a, b = read_table(mine), read_table(theirs)[:RAY_EPISODES]
+        assert len(a) == len(b) == RAY_EPISODES
         for col in a.dtype.names:
             if col not in TIMING:
                 assert np.array_equal(a[col], b[col]), col
-        assert read_config(mine) == read_config(theirs)
+        mine_cfg, their_cfg = read_config(mine), read_config(theirs)
+        assert {**mine_cfg, "episodes": 0, "stages": 0} == {**their_cfg, "episodes": 0,
+                                                            "stages": 0}
 
 
 def test_rerun_skips_finished_runs(pool_runs: tuple[list[Path], list[str]]) -> None:
