@@ -28,6 +28,7 @@ def summarize(run_path: Path, window: int = 50) -> dict[str, Any]:
         ep = f["episodes"][...]
         config = json.loads(f.attrs["config"])
         command = str(f.attrs["command"])
+        resumes = json.loads(f.attrs.get("resumes", "[]"))
         commit = str(f.attrs["git_commit"])
         step_function = str(f.attrs["step_function"])
         modules = f["modules"][...]
@@ -38,6 +39,7 @@ def summarize(run_path: Path, window: int = 50) -> dict[str, Any]:
     out: dict[str, Any] = {
         "run_file": str(run_path),
         "command": command,
+        "resumed_with": resumes,
         "git_commit": commit,
         "task": config["task"],
         "ls": config["ls"],

@@ -314,11 +314,14 @@ def _tables_of(rec: Recorder) -> dict[str, np.ndarray]:
 
 def _write_run_file(out: Path, config: RunConfig, command: str,
                     tables: dict[str, np.ndarray],
-                    poses: dict[int, checkpoint.Poses]) -> Recorder:
+                    poses: dict[int, checkpoint.Poses],
+                    resumes: list[dict[str, Any]] | None = None) -> Recorder:
     """Build the run file from tables and poses next to ``out``, move it onto ``out``
-    atomically, and open it for appending."""
+    atomically, and open it for appending. ``resumes``: every resume's command, episode and
+    commit (attribute ``resumes``, JSON), so the file names every command that wrote it."""
     tmp = out.with_name(out.name + ".tmp")
     with Recorder.create(tmp, config.to_dict(), command) as rec:
+        rec.f.attrs["resumes"] = json.dumps(resumes or [])
         for name in TABLES:
             if name in tables:
                 rec.write_table(name, tables[name])
@@ -567,6 +570,8 @@ def _begin(config: RunConfig, out: Path, c: checkpoint.Checkpoint | None,
         rng = checkpoint.restore_rng(c.meta["rng"])
         meta["command"] = c.meta.get("command", command)
         start, tables, poses = c.episodes_done, c.tables, dict(c.poses)
+        meta["resumes"] = [*c.meta.get("resumes", []), {
+            "command": command, "episode": start, "git_commit": meta["git_commit"]}]
     else:
         rng = np.random.default_rng(config.seed)
         meta["command"] = command
@@ -574,7 +579,7 @@ def _begin(config: RunConfig, out: Path, c: checkpoint.Checkpoint | None,
         # the checkpoint comes first: from here on, a kill at any moment is resumable
         checkpoint.save(out, 0, agent.state_dict(), {**meta, "rng": checkpoint.rng_state(rng)},
                         tables, poses)
-    rec = _write_run_file(out, config, meta["command"], tables, poses)
+    rec = _write_run_file(out, config, meta["command"], tables, poses, meta.get("resumes"))
     return _Live(agent, sim, rec, start, rng, poses, meta)
 
 
