@@ -8,28 +8,10 @@ from pathlib import Path
 import click
 
 from experiments.config import PRESETS
+from lsf_cli.errors import OneLineErrors, UsageError
 from robot.sim import STEP_FUNCTIONS
 
 MAX_SEEDS = 10_000
-
-
-class UsageError(click.UsageError):
-    """Bad input: one line naming the problem and the fix (as `lsf run`'s); exit code 2."""
-
-    def show(self, file: object = None) -> None:
-        click.echo(f"Error: {self.format_message()}", err=True)
-
-
-class OneLineErrors(click.Command):
-    """Click's own checks (a bad --preset, a --jobs that is no number) as one line too."""
-
-    def make_context(self, *args: object, **kwargs: object) -> click.Context:
-        try:
-            return super().make_context(*args, **kwargs)  # type: ignore[arg-type]
-        except click.UsageError as e:
-            if isinstance(e, UsageError):
-                raise
-            raise UsageError(" ".join(e.format_message().split()), e.ctx) from None
 
 
 def parse_seeds(text: str) -> list[int]:

@@ -9,6 +9,7 @@ import numpy as np
 
 from experiments.plots import FIGURES, Run, load_run, plot_runs
 from experiments.record import RecordError
+from lsf_cli.errors import UsageError
 
 LAST_N = 10  # "last R": the mean of R over a task's last 10 episodes
 
@@ -70,7 +71,7 @@ def _load(path: Path) -> Run:
     try:
         return load_run(path)
     except RecordError as e:
-        raise click.UsageError(str(e)) from None
+        raise UsageError(str(e)) from None
 
 
 @click.command("plot")
@@ -90,11 +91,11 @@ def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool) ->
     try:
         written = plot_runs(runs, out, figs or FIGURES, gif=gif, echo=click.echo)
     except RecordError as e:
-        raise click.UsageError(str(e)) from None
+        raise UsageError(str(e)) from None
     except OSError as e:
-        raise click.UsageError(f"{out}: cannot write the figures ({e.strerror or e})") from None
+        raise UsageError(f"{out}: cannot write the figures ({e.strerror or e})") from None
     if not written:
-        raise click.UsageError("nothing to plot: the run files have no episodes (or poses)")
+        raise UsageError("nothing to plot: the run files have no episodes (or poses)")
     for path in written:
         click.echo(f"wrote {path}")
 
