@@ -203,22 +203,6 @@ class Recorder:
         ds.attrs["dt"] = float(dt)
         ds.attrs["walls"] = json.dumps(segments)
 
-    def truncate(self, n_episodes: int) -> None:
-        """Drop episode rows (and selection/module rows) beyond a checkpoint (resume)."""
-        ep = self.f["episodes"]
-        ep.resize((min(ep.shape[0], n_episodes),))
-        sel = self.f["selection"]
-        keep = int(np.count_nonzero(sel["episode"] < n_episodes)) if sel.shape[0] else 0
-        sel.resize((keep,))
-        mod = self.f["modules"]
-        if mod.shape[0]:
-            rows = mod[...]
-            rows = rows[rows["created"] < n_episodes]
-            rows["removed"][rows["removed"] >= n_episodes] = -1
-            mod.resize((len(rows),))
-            if len(rows):
-                mod[...] = rows
-
     def flush(self) -> None:
         self.f.flush()
 

@@ -10,7 +10,7 @@ nothing.
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from experiments.config import FusionConfig, LearnerConfig
@@ -61,7 +61,6 @@ class Context:
     pool: Sequence[BehaviorModule]
     learner: LearnerConfig
     fusion: FusionConfig
-    extra: dict[str, Any] = field(default_factory=dict)
 
     def on_pair(self, u_space: str, x_space: str) -> list[BehaviorModule]:
         return [b for b in self.pool if b.u_space == u_space and b.x_space == x_space]
