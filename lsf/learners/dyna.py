@@ -190,9 +190,7 @@ class DynaMG:
     ) -> int:
         """Model update -> Q(lambda) update -> queue inserts -> planning -> choose a' (§5)."""
         self._learn(reward, phi_next, self.avf.value(phi_next), duration)
-        a = self.learner.select(phi_next, rng)
-        self._phi = np.array(phi_next, dtype=float)
-        return a
+        return self.select(phi_next, rng)
 
     def end_episode(
         self,
