@@ -142,11 +142,16 @@ class RunConfig:
         return dataclasses.asdict(self)
 
 
-PRESETS = ("paper", "smoke")
+PRESETS = ("paper", "short", "smoke")
 
 
 #: The smoke preset's HumanoidMaze: every LS gets its chance in a few seconds of CPU.
 SMOKE_SEQUENCE = (("crawl", 16), ("turn-left", 8), ("turn-right", 8), ("maze", 4))
+#: [D] The short preset's HumanoidMaze: the paper's sequence and every paper value, with fewer
+#: primitive and maze episodes (crawl 700, turns 400 each, maze 300), to study the maze stage in
+#: about a quarter of a paper run. Not a paper result.
+SHORT_SEQUENCE = (("crawl", 700), ("turn-left", 400), ("turn-right", 400), ("maze", 300))
+SEQUENCES = {"paper": PAPER_SEQUENCE, "short": SHORT_SEQUENCE, "smoke": SMOKE_SEQUENCE}
 
 
 def _truncate(stages: tuple[tuple[str, int], ...], n: int) -> tuple[tuple[str, int], ...]:
@@ -161,10 +166,11 @@ def _truncate(stages: tuple[tuple[str, int], ...], n: int) -> tuple[tuple[str, i
 
 def preset(name: str, task: str = "crawl", episodes: int | None = None,
            **overrides: Any) -> RunConfig:
-    """A named preset ("paper" or "smoke") for ``task``, with top-level overrides.
+    """A named preset ("paper", "short" or "smoke") for ``task``, with top-level overrides.
 
     ``episodes`` for the maze runs the first ``episodes`` of the sequence; for a primitive task
-    it is the stage's length (paper: 1500 for crawl, 1000 for the turns)."""
+    it is the stage's length (the preset's sequence: paper 1500 for crawl, 1000 for the turns;
+    short 700 and 400; smoke 8)."""
     if name not in PRESETS:
         raise ValueError(f"unknown preset {name!r}; use one of: {', '.join(PRESETS)}")
     smoke = name == "smoke"
@@ -178,11 +184,11 @@ def preset(name: str, task: str = "crawl", episodes: int | None = None,
             dyna=DynaConfig(n_planning=5, alpha_p=0.1, p_min=0.1, alpha_m=0.1),
         )
     if task == "maze":
-        stages = SMOKE_SEQUENCE if smoke else PAPER_SEQUENCE
+        stages = SEQUENCES[name]
         if episodes is not None:
             stages = _truncate(stages, episodes)
     else:
-        default = dict(PAPER_SEQUENCE).get(task, 1500) if not smoke else 8
+        default = dict(SEQUENCES[name]).get(task, 1500) if not smoke else 8
         stages = ((task, default if episodes is None else episodes),)
     base.update(task=task, stages=stages, episodes=sum(n for _, n in stages))
     base.update(overrides)
