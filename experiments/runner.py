@@ -140,7 +140,7 @@ class Progress:
 # ----------------------------------------------------------------------------- agents
 def make_agent(config: RunConfig) -> SingleLS | Fusion:
     if config.ls == "fusion":
-        return Fusion(config)
+        return Fusion(config, lambda name: make_task(name, config.tasks, config.maze))
     return SingleLS(config, make_task(config.task, config.tasks))
 
 

@@ -5,6 +5,9 @@ Per task T (episode counter n_T, 0-based, A2): every N_LSSp episodes the supplem
 of T, UCB-Boltzmann selection picks B_next from B_T ∪ B_new, only a selected new module joins
 B_T, and B_T is capped at 20 by removing the lowest-UCB module other than B_next (footnote 1).
 The episode runs with B_next, which learns; then its reward statistics are updated (eqs. 1–2).
+
+The engine knows no task by name: the runner hands it a task per name of the sequence, and a
+task with subtasks (the maze) gives LS-planning its state space (lsf.protocols.PlanningTask).
 """
 
 from __future__ import annotations
@@ -12,14 +15,14 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
-from experiments.config import RunConfig
 from lsf.learners.dyna import DynaMG
 from lsf.learners.ngnet import NGnet
-from lsf.module import DynaModule, EpisodeResult, WfDcobModule
+from lsf.module import BehaviorModule, DynaModule, EpisodeResult, WfDcobModule
+from lsf.protocols import FusionSettings, MotorPolicy, PlanningTask
 from lsf.select import lowest_ucb_except, select, tau_lsd
 from lsf.stats import RewardStats
 from lsf.strategies.accel import gen_accel
@@ -27,22 +30,18 @@ from lsf.strategies.base import (
     LS_ACCEL,
     LS_FREE,
     LS_HIERARCHY,
-    BehaviorModule,
+    LS_PLANNING,
     Candidate,
     Context,
 )
 from lsf.strategies.freeing import gen_free
 from lsf.strategies.hierarchy import HSpace, gen_hierarchy
-from lsf.strategies.planning import gen_planning
+from lsf.strategies.planning import gen_planning, state_bfs
 from lsf.strategies.scratch import gen_scratch, qlambda_config
 from robot.dof import dof_config
 from robot.sim import Simulator
-from tasks import make_task
 from tasks.base import Task
-from tasks.maze import Maze, maze_bfs, maze_state
 from tasks.schedule import Schedule
-
-X_MAZE = "maze"
 
 
 @dataclass
@@ -56,25 +55,31 @@ class TaskState:
     h_spaces: list[HSpace] = field(default_factory=list)
 
 
-def build_task(name: str, config: RunConfig) -> Task:
-    if name == "maze":
-        return Maze(config=config.tasks, maze=config.maze)
-    return make_task(name, config.tasks)
+def planning_task(task: Task) -> PlanningTask:
+    """``task`` as LS-planning sees it; a task with subtasks must provide its state space."""
+    if not isinstance(task, PlanningTask):
+        raise TypeError(f"task {task.name} has subtasks but no state space for LS-planning "
+                        "(x_space, observe_state, state_bf_layout, subtask_duration)")
+    return task
 
 
 class Fusion:
-    """LS fusion over ``config.stages``; speaks the runner's agent protocol."""
+    """LS fusion over ``config.stages``; speaks the runner's agent protocol (lsf.protocols.Agent).
 
-    def __init__(self, config: RunConfig) -> None:
+    :param config: the learner and fusion parameters, Dyna's and the stages (a RunConfig)
+    :param make_task: the task of a name in the stages
+    """
+
+    def __init__(self, config: FusionSettings, make_task: Callable[[str], Task]) -> None:
         self.config = config
         self.schedule = Schedule.of(config.stages)
-        self.states = {name: TaskState(build_task(name, config)) for name in self.schedule.tasks}
+        self.states = {name: TaskState(make_task(name)) for name in self.schedule.tasks}
         self.next_id = 0
         self.next_h = 0
         self.episode_index = 0
         self.selection_event = 0
         self._events: list[tuple[str, dict[str, Any]]] = []
-        self._maze_bfs: NGnet | None = None
+        self._state_bfs: dict[str, NGnet] = {}
 
     # ------------------------------------------------------------------ the protocol
     def modules_table(self) -> list[dict[str, Any]]:
@@ -105,7 +110,7 @@ class Fusion:
                 lambda s, h, r: self.execute_subtask(s, st.task, h_space, h, r),
             )
         else:
-            res = b.policy.run_episode(sim, st.task, rng)
+            res = cast(MotorPolicy, b.policy).run_episode(sim, st.task, rng)
         b.stats.update(res.R, fc.alpha_r)  # line 15: eqs. 1–2, σ_max
         row = {"task": name, "task_episode": n, "module": b.id, "ls": b.ls, "dof": b.u_space}
         st.n_t += 1
@@ -127,7 +132,8 @@ class Fusion:
             # a supplementary module: recorded beside the behavior modules, never selected
             self._events.append(("modules", {
                 "id": self.next_id, "task": st.task.name, "ls": LS_HIERARCHY, "source": -1,
-                "u_space": h.name, "x_space": X_MAZE, "created": self.episode_index,
+                "u_space": h.name, "x_space": planning_task(st.task).x_space,
+                "created": self.episode_index,
                 "removed": -1,
             }))
             self.next_id += 1
@@ -143,9 +149,10 @@ class Fusion:
                 out += gen_accel(ctx, name, name)
                 out += gen_free(ctx, d)
         else:  # [D] §7: the maze's only pairs are (H, X_maze)
+            task = planning_task(st.task)
             for h in st.h_spaces:
-                out += gen_planning(ctx, h.name, X_MAZE, h.actions, self.maze_bfs(),
-                                    maze_state, self.config.dyna)
+                out += gen_planning(ctx, h.name, task.x_space, h.actions, self.state_bfs(task),
+                                    task.observe_state, self.config.dyna)
         return out
 
     def _select(self, st: TaskState, rng: np.random.Generator, generate: bool) -> None:
@@ -156,7 +163,8 @@ class Fusion:
         if not options:
             raise RuntimeError(
                 f"task {st.task.name}: no behavior module exists and no LS applies"
-                + (" (the maze needs trained subtasks: run it as the HumanoidMaze sequence)"
+                + (" (its subtasks must be learned first: run it after them, as the maze in "
+                   "the HumanoidMaze sequence)"
                    if st.task.subtask_category else "")
             )
         ucbs = np.array([o.stats.ucb(fc.f_ucb) for o in options])
@@ -192,10 +200,11 @@ class Fusion:
         return b
 
     # ------------------------------------------------------------------ LS-hierarchy at run time
-    def maze_bfs(self) -> NGnet:
-        if self._maze_bfs is None:
-            self._maze_bfs = maze_bfs(self.config.maze)
-        return self._maze_bfs
+    def state_bfs(self, task: PlanningTask) -> NGnet:
+        """The default BFs of the task's state space (built once, shared by its modules)."""
+        if task.name not in self._state_bfs:
+            self._state_bfs[task.name] = state_bfs(*task.state_bf_layout())
+        return self._state_bfs[task.name]
 
     def _h_space(self, st: TaskState, name: str) -> HSpace:
         for h in st.h_spaces:
@@ -216,8 +225,8 @@ class Fusion:
         b = sub.current
         assert b is not None
         stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
-        res = b.policy.run_segment(sim, sub.task, rng, self.config.maze.subtask_duration(
-            sub.task.name), stop)
+        duration = planning_task(parent).subtask_duration(sub.task.name)
+        res = cast(MotorPolicy, b.policy).run_segment(sim, sub.task, rng, duration, stop)
         b.stats.update(res.R, fc.alpha_r)
         sub.n_t += 1
         return res
@@ -267,11 +276,11 @@ class Fusion:
         pol = {k[7:]: v for k, v in sub.items() if k.startswith("policy/")}
         transfer = meta["ls"] in (LS_ACCEL, LS_FREE)
         qcfg = qlambda_config(self.config.learner, transfer=transfer)
-        if meta["x_space"] == X_MAZE:
+        if meta["ls"] == LS_PLANNING:
             h = self._h_space(st, meta["u_space"])
             bfs = NGnet.from_state_dict({k[4:]: v for k, v in pol.items() if k.startswith("bfs/")})
             policy: Any = DynaModule(bfs, DynaMG(len(h.actions), bfs.K, self.config.dyna, qcfg),
-                                     h.actions, maze_state)
+                                     h.actions, planning_task(st.task).observe_state)
             policy.load_state_dict(pol)
         else:
             policy = WfDcobModule.from_state_dict(pol, qcfg)

@@ -2,7 +2,8 @@
 
 A WF-DCOB module (paper §3, [1]) lives on a command space Ũ_d and state space X_d: its features
 are an NGnet over x = C_X x_w, its actions u = (g, q_trg) come from wire-fitting, it learns with
-Peng's Q(λ), and its actions run on the robot through the DCOB executor.
+Peng's Q(λ), and its actions run on the robot through the DCOB executor (lsf.executor). A
+Dyna module (LS-planning) chooses subtasks. A :class:`BehaviorModule` holds either as its policy.
 """
 
 from __future__ import annotations
@@ -15,11 +16,13 @@ from typing import Any
 
 import numpy as np
 
-from lsf.learners.dcob import execute
+from lsf.executor import execute
 from lsf.learners.dyna import DynaMG
 from lsf.learners.ngnet import NGnet
 from lsf.learners.qlambda import PengQLambda, QLambdaConfig
 from lsf.learners.wirefitting import WireFitting
+from lsf.protocols import Policy
+from lsf.stats import RewardStats
 from robot.dof import DofConfig, dof_config
 from robot.sim import SimulationDiverged, Simulator
 from tasks.base import Task
@@ -270,3 +273,19 @@ class DynaModule:
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
         self.dyna.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("dyna/")})
+
+
+@dataclass
+class BehaviorModule:
+    """A behavior module B: Task^(B), LS^(B), Src^(B), U^(B), X^(B), its learner and stats."""
+
+    id: int
+    task: str
+    ls: str
+    src: int | None
+    u_space: str
+    x_space: str
+    policy: Policy  # WfDcobModule or DynaModule
+    stats: RewardStats
+    created: int  # the run's episode index at creation
+    tau0: float = 0.0

@@ -10,8 +10,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments.config import RunConfig
 from lsf.module import EpisodeResult, WfDcobModule
+from lsf.protocols import SingleLSSettings
 from lsf.strategies.scratch import qlambda_config, scratch_module
 from robot.sim import Simulator
 from tasks.base import Task
@@ -20,9 +20,14 @@ SINGLE_LS = ("scratch",)
 
 
 class SingleLS:
-    """One LS-scratch module, selected at every episode (module id 0)."""
+    """One LS-scratch module, selected at every episode (module id 0); speaks the runner's agent
+    protocol (lsf.protocols.Agent).
 
-    def __init__(self, config: RunConfig, task: Task) -> None:
+    :param config: ``ls``, ``dof`` and the learner parameters (a RunConfig)
+    :param task: the task it learns
+    """
+
+    def __init__(self, config: SingleLSSettings, task: Task) -> None:
         if config.ls not in SINGLE_LS:
             raise ValueError(f"single-LS agent: ls={config.ls!r}; use one of {SINGLE_LS}")
         self.config = config

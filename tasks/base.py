@@ -1,6 +1,6 @@
 """The task protocol: start pose, per-physics-step reward, per-action penalties, termination.
 
-A task is driven by the action executor (lsf.learners.dcob): ``start(sim)`` once per episode,
+A task is driven by the action executor (lsf.executor): ``start(sim)`` once per episode,
 ``begin_action(sim)`` at every action start, ``on_step`` after every physics step (bound to the
 simulator by ``start``), ``end_action(sim)`` at every action end (returns the reward summed over
 the action), and ``done(sim, t, sum_r)`` at action boundaries.

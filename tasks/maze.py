@@ -15,10 +15,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from lsf.learners.ngnet import NGnet
 from robot.model import HUMANOID, Model, Pose
 from robot.sim import Simulator, quat_to_rot, rot_to_quat
-from tasks.base import Task, TaskConfig
+from tasks.base import Task
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
 
@@ -94,8 +93,9 @@ def maze_state(sim: Simulator) -> np.ndarray:
     return np.array([p[0], p[1], math.cos(psi), math.sin(psi)])
 
 
-def maze_bfs(cfg: MazeConfig) -> NGnet:
-    """Dyna's BFs: 5×5 position centres × 8 heading centres, one diagonal Σ (§7), 200 BFs."""
+def bf_layout(cfg: MazeConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Dyna's BFs of X_maze: 5×5 position centres × 8 heading centres (200), and the one
+    diagonal of widths σ they share (§7). LS-planning makes them an NGnet."""
     ext = cfg.bf_extent * cfg.L
     xs = np.linspace(-ext, ext, cfg.bf_grid)
     spacing = xs[1] - xs[0]
@@ -103,7 +103,7 @@ def maze_bfs(cfg: MazeConfig) -> NGnet:
     gx, gy, ga = np.meshgrid(xs, xs, ang, indexing="ij")
     mu = np.stack([gx.ravel(), gy.ravel(), np.cos(ga).ravel(), np.sin(ga).ravel()], axis=1)
     sig = np.array([cfg.sigma_xy_factor * spacing] * 2 + [cfg.sigma_h] * 2)
-    return NGnet(mu=mu, dims=np.arange(4), inv_sigma_diag=np.broadcast_to(1 / sig**2, mu.shape))
+    return mu, sig
 
 
 @dataclass
@@ -113,6 +113,8 @@ class Maze(Task):
     subtask_category: str | None = "locomotion"  # [D] A12: H is built from this category
     maze: MazeConfig = field(default_factory=MazeConfig)
     model: Model = HUMANOID
+    x_space: str = "maze"  # X_maze, LS-planning's state space (lsf.protocols.PlanningTask)
+    observe_state = staticmethod(maze_state)
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -143,11 +145,14 @@ class Maze(Task):
         self.sum_r += r
         return r
 
+    def state_bf_layout(self) -> tuple[np.ndarray, np.ndarray]:
+        return bf_layout(self.maze)
+
+    def subtask_duration(self, name: str) -> float:
+        return self.maze.subtask_duration(name)
+
     def done(self, sim: Simulator) -> tuple[bool, bool]:
         if self.at_goal(sim):
             return True, True
         return sim.time - self.t_start > self.maze.max_time, False
 
-
-def make_maze(config: TaskConfig | None = None, maze: MazeConfig | None = None) -> Maze:
-    return Maze(config=config or TaskConfig(), maze=maze or MazeConfig())

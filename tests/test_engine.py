@@ -56,7 +56,7 @@ def fusion_with_pool(ucbs: list[float], tau_lsd0: float = 1e-9,
     """A crawl Fusion whose pool holds LS-scratch modules on (Ũ3, X3) with the given UCBs (their
     policies are never run: selection reads only the statistics)."""
     config = preset("smoke", task="crawl", fusion=FusionConfig(tau_lsd0=tau_lsd0))
-    f = Fusion(config)
+    f = runner.make_agent(config)
     st = f.states["crawl"]
     for i, u in enumerate(ucbs):
         st.pool.append(BehaviorModule(i, "crawl", LS_SCRATCH, None, "3dof", "3dof", policy,
@@ -171,7 +171,7 @@ def test_selection_events_hold_every_option_with_its_probability() -> None:
 
 
 def test_an_empty_pool_with_no_applicable_ls_is_an_error() -> None:
-    f = Fusion(preset("smoke", task="maze"))
+    f = runner.make_agent(preset("smoke", task="maze"))
     with pytest.raises(RuntimeError, match="maze"):
         f._select(f.states["maze"], np.random.default_rng(0), generate=True)
 
@@ -354,14 +354,14 @@ def run_episodes(f: Fusion, sim: Simulator, rng: np.random.Generator, n: int) ->
 def test_state_dict_round_trip_continues_identically() -> None:
     config = preset("smoke", task="crawl", seed=0)
     rng = np.random.default_rng(config.seed)
-    a = Fusion(config)
+    a = runner.make_agent(config)
     sim_a = Simulator(config.physics.sim_config())
     k = 3  # mid-way between two selections (n_lsbh = 2): the restored B_cur runs next
     run_episodes(a, sim_a, rng, k)
     state = {key: np.array(v, copy=True) for key, v in a.state_dict().items()}
     rng_b = np.random.default_rng()
     rng_b.bit_generator.state = rng.bit_generator.state
-    b = Fusion(config)
+    b = runner.make_agent(config)
     b.load_state_dict(state)
     assert b.states["crawl"].n_t == k and b.episode_index == k
     for ma, mb in zip(a.states["crawl"].pool, b.states["crawl"].pool, strict=True):

@@ -29,10 +29,10 @@ from lsf.strategies.base import (
 )
 from lsf.strategies.freeing import free, gen_free
 from lsf.strategies.hierarchy import HSpace, gen_hierarchy
-from lsf.strategies.planning import gen_planning
+from lsf.strategies.planning import gen_planning, maze_bfs
 from lsf.strategies.scratch import gen_scratch, scratch_module
 from robot.dof import FREEING_DIRECTIONS, dof_config, freeing
-from tasks.maze import MazeConfig, maze_bfs, maze_state
+from tasks.maze import MazeConfig, maze_state
 
 LC = LearnerConfig()
 FC = FusionConfig()

@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from lsf.learners.dcob import (
+from lsf.executor import (
     abbreviated_end,
     action_duration,
     execute,

@@ -13,7 +13,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from experiments.config import FusionConfig, LearnerConfig
+from lsf.config import FusionConfig, LearnerConfig
+from lsf.module import BehaviorModule
 from lsf.stats import RewardStats
 
 # The LS labels, as recorded in run files.
@@ -22,22 +23,6 @@ LS_ACCEL = "accel"
 LS_FREE = "free"
 LS_PLANNING = "planning"
 LS_HIERARCHY = "hierarchy"
-
-
-@dataclass
-class BehaviorModule:
-    """A behavior module B: Task^(B), LS^(B), Src^(B), U^(B), X^(B), its learner and stats."""
-
-    id: int
-    task: str
-    ls: str
-    src: int | None
-    u_space: str
-    x_space: str
-    policy: Any  # WfDcobModule or DynaModule
-    stats: RewardStats
-    created: int  # the run's episode index at creation
-    tau0: float = 0.0
 
 
 @dataclass

@@ -1,8 +1,9 @@
 """LS-planning (paper §3.4): a Dyna-MG module with Q(λ) on a discrete action space.
 
 GEN_bhv(LS-pln, U, X, Task) proposes a module when U is discrete (an H built by LS-hierarchy)
-and B_T has no LS-planning module on (U, X). It uses the default BFs of X (the maze's 200 BFs)
-for the value function and the reward and dynamics models. Statistics start at 0 ([D], as
+and B_T has no LS-planning module on (U, X). It uses the default BFs of X, whose layout the task
+gives (:meth:`lsf.protocols.PlanningTask.state_bf_layout`; the maze's 200 BFs), for the value
+function and the reward and dynamics models. Statistics start at 0 ([D], as
 LS-scratch).
 """
 
@@ -20,6 +21,19 @@ from lsf.stats import RewardStats
 from lsf.strategies.base import LS_PLANNING, Candidate, Context
 from lsf.strategies.scratch import qlambda_config
 from robot.sim import Simulator
+from tasks.maze import MazeConfig, bf_layout
+
+
+def state_bfs(centres: np.ndarray, widths: np.ndarray) -> NGnet:
+    """The default BFs of a state space X: Gaussians at ``centres`` (K × dim X) sharing one
+    diagonal covariance with standard deviations ``widths`` (dim X)."""
+    return NGnet(mu=centres, dims=np.arange(centres.shape[1]),
+                 inv_sigma_diag=np.broadcast_to(1 / widths**2, centres.shape))
+
+
+def maze_bfs(cfg: MazeConfig) -> NGnet:
+    """Dyna's 200 BFs of X_maze (5×5 positions × 8 headings, §7) as an NGnet."""
+    return state_bfs(*bf_layout(cfg))
 
 
 def planning_module(

@@ -6,7 +6,7 @@ set (none for 16-DoF: footnote 2) and B_T has no LS-scratch module on the same (
 
 from __future__ import annotations
 
-from experiments.config import LearnerConfig
+from lsf.config import LearnerConfig
 from lsf.learners.bfsets import default_bfset
 from lsf.learners.qlambda import QLambdaConfig
 from lsf.module import WfDcobModule
