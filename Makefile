@@ -12,7 +12,14 @@ JOBS ?= $(shell nproc)
 
 .PHONY: setup system test lint run bench plot clean reproduce-10-runs
 
-setup: $(STAMP)
+CLOOP := robot/build/libcloop.so
+
+setup: $(STAMP) $(CLOOP)
+
+# The compiled physics loop (robot/cloop.c, gcc against libode-dev; flags in robot/cloop.py).
+# robot.cloop also builds it on first use if it is missing or older than its source.
+$(CLOOP): robot/cloop.c robot/cloop.py $(STAMP)
+	$(PY) -c "from robot.cloop import build; build(force=True)"
 
 # Debian's ODE 0.16 (double precision) and PyODE, built for Debian's /usr/bin/python3.
 system:

@@ -1,9 +1,12 @@
 """The ODE world of the humanoid: bodies, hinges, contacts, embedded PD and stepping.
 
 The simulator knows nothing of learning. Its hot path is :meth:`Simulator.step_control`: per
-0.2 ms physics step it runs collision detection (only pairs that may touch reach the Python near
-callback, thanks to category/collide bits), the explicit PD torque on every joint, and one
-``dWorldStep`` (or ``dWorldQuickStep``).
+0.2 ms physics step it runs collision detection (only pairs that may touch reach the near
+callback, thanks to category/collide bits), the explicit PD torque on every joint, one
+``dWorldStep`` (or ``dWorldQuickStep``) and the task's per-step reward. Two implementations of
+that loop give the same results bit for bit: the compiled one (robot/cloop.c, the default,
+``SimConfig(loop="c")``) and the Python one (``loop="python"``, the reference, used with a
+one-line warning where the library cannot be built or loaded).
 """
 
 from __future__ import annotations
@@ -17,19 +20,20 @@ from dataclasses import dataclass, field
 
 import numpy as np
 import ode
-from scipy import signal
 
+from robot import cloop
 from robot.model import BASE, HUMANOID, Model, Pose
 
 # ODE 0.16's hinge parameter numbers. PyODE's own constants are those of an older ODE (its
-# ParamFudgeFactor is 0.16's HiVel): pass the numbers explicitly (ode-bindings.md).
+# ParamFudgeFactor is 0.16's HiVel): pass the numbers explicitly (docs/ode-bindings.md).
 PARAM_LO_STOP = 0
 PARAM_HI_STOP = 1
 PARAM_FUDGE_FACTOR = 6
 
 STEP_FUNCTIONS = ("step", "quick")
+LOOPS = ("c", "python")
 
-#: Ground-contact filter (humanoid-model.md §2): 2nd-order low-pass, f = 10 Hz, Q = 0.8.
+#: Ground-contact filter (docs/humanoid-model.md §2): 2nd-order low-pass, f = 10 Hz, Q = 0.8.
 CONTACT_FILTER_HZ = 10.0
 CONTACT_FILTER_Q = 0.8
 CONTACT_THRESHOLD = 0.1
@@ -66,8 +70,13 @@ class SimConfig:
     #: Divergence guard: any joint rate [rad/s] or base speed [m/s] beyond these ends the episode.
     max_joint_rate: float = 1e3
     max_base_speed: float = 1e2
+    #: The per-physics-step loop: "c" (robot/cloop.c; the Python loop if it cannot be loaded)
+    #: or "python" (the reference). Both give bit-identical results.
+    loop: str = "c"
 
     def __post_init__(self) -> None:
+        if self.loop not in LOOPS:
+            raise ValueError(f"loop={self.loop!r} is unknown; use 'c' or 'python'")
         if self.step_function not in STEP_FUNCTIONS:
             raise ValueError(
                 f"step_function={self.step_function!r} is unknown; use 'step' or 'quick'"
@@ -128,7 +137,7 @@ def forward_kinematics(model: Model, pose: Pose) -> list[tuple[np.ndarray, np.nd
 
     Each link's motion from the zero pose is a rigid map p -> R p + t. A positive hinge angle q
     turns the parent by +q about the axis relative to the child, so the child turns by -q about
-    the anchor relative to its parent (humanoid-model.md §1.2).
+    the anchor relative to its parent (docs/humanoid-model.md §1.2).
     """
     n = len(model.links)
     maps: list[tuple[np.ndarray, np.ndarray] | None] = [None] * n
@@ -159,8 +168,35 @@ def forward_kinematics(model: Model, pose: Pose) -> list[tuple[np.ndarray, np.nd
 
 def _contact_filter(dt: float) -> tuple[np.ndarray, np.ndarray]:
     """Digital 2nd-order low-pass (bilinear transform of w0^2 / (s^2 + s w0/Q + w0^2))."""
+    from scipy import signal
+
     w0 = 2 * math.pi * CONTACT_FILTER_HZ
     return signal.bilinear([w0 * w0], [1.0, w0 / CONTACT_FILTER_Q, w0 * w0], fs=1.0 / dt)
+
+
+@dataclass(frozen=True)
+class StepReward:
+    """A task's per-physics-step reward, for both loops: ``python`` is the closure that adds it
+    to ``acc[0]`` (the reference); ``kind`` and ``k`` name the same formula for the compiled
+    loop (robot.cloop.REWARD_KINDS), which adds it to ``acc[0]`` itself. Calling it runs the
+    Python closure."""
+
+    python: Callable[[], None]
+    kind: str
+    acc: list[float]
+    k: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.kind not in cloop.REWARD_KINDS:
+            known = ", ".join(cloop.REWARD_KINDS)
+            raise ValueError(f"step reward kind={self.kind!r} is unknown; use one of: {known}")
+
+    def __call__(self) -> None:
+        self.python()
+
+
+#: Touch masks kept before the contact filter runs on them (both loops).
+TOUCH_LOG_FLUSH = 100_000
 
 
 @dataclass
@@ -190,7 +226,7 @@ class Simulator:
         self.n_links = len(m.links)
         self.n_joints = len(m.joints)
         self.dt = m.time_step
-        self._filter_b, self._filter_a = _contact_filter(self.dt)
+        self._filter_ba: tuple[np.ndarray, np.ndarray] | None = None  # on first use (scipy)
         self._w: _World | None = None
         self.time = 0.0
         self.physics_steps = 0
@@ -201,6 +237,12 @@ class Simulator:
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark = np.zeros(self.n_links, dtype=bool)
         self._taus = [0.0] * self.n_joints
+        # The compiled loop (None: the Python loop) and its touch-mask buffer.
+        self._cloop: cloop.Loop | None = None
+        self._touch_buf = np.zeros(0, dtype=np.int64)
+        self._touch_n = 0
+        #: None, or seconds per phase (robot.cloop.PROFILE_SLOTS) added by the compiled loop.
+        self.profile: np.ndarray | None = None
 
     # ---------------------------------------------------------------- building
     def _build(self, wall_boxes: tuple[tuple[float, ...], ...]) -> _World:
@@ -269,7 +311,8 @@ class Simulator:
     def reset(
         self, pose: str | Pose = "lying", walls: tuple[tuple[float, ...], ...] | None = None
     ) -> None:
-        """Rebuild the world standing at rest, then impose ``pose`` kinematically (§2).
+        """Rebuild the world standing at rest, then impose ``pose`` kinematically
+        (docs/humanoid-model.md §2).
 
         ``walls`` (boxes as in SimConfig.walls) replace the config's walls for this episode.
         """
@@ -287,6 +330,7 @@ class Simulator:
         self.ode_seconds = 0.0
         self._filter_zi = None
         self._touch_log.clear()
+        self._touch_n = 0
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark[:] = False
         self._bind_hot_path(w)
@@ -337,6 +381,24 @@ class Simulator:
             world.setQuickStepNumIterations(cfg.quick_iterations)
         self._group_empty = group.empty
         self._pd_loop = [(h.getAngle, h.getAngleRate, h.addTorque) for h in w.joints]
+        if self._cloop is not None:
+            self._cloop.close()
+            self._cloop = None
+        lib = cloop.library() if cfg.loop == "c" else None
+        if lib is not None:
+            pd = self.model.pd
+            self._cloop = cloop.Loop(
+                lib, w.space._id(), floor._id(), [g._id() for g in w.geoms],
+                [(j.parent, j.child) for j in self.model.joints],
+                [pd.kp, pd.kd, pd.tau_max, self.dt, -1.0 if math.isinf(s.mu) else s.mu,
+                 s.bounce, s.bounce_vel, s.soft_cfm, cfg.max_joint_rate, cfg.max_base_speed],
+                [BASE, int(cfg.step_function == "quick"), maxc, cloop.HYPOT_311],
+            )
+
+    @property
+    def loop(self) -> str:
+        """The loop in use since the last reset: "c" or "python"."""
+        return "c" if self._cloop is not None else "python"
 
     # ---------------------------------------------------------------- stepping
     def step_control(
@@ -352,6 +414,11 @@ class Simulator:
         """
         if self._w is None:
             raise RuntimeError("Simulator.reset() must be called before step_control()")
+        if self._cloop is not None:
+            self._step_compiled(q_target, n_steps, on_step)
+            return
+        if isinstance(on_step, StepReward):
+            on_step = on_step.python
         pd = self.model.pd
         kp, kd, tau_max = pd.kp, pd.kd, pd.tau_max
         loop = tuple(
@@ -387,17 +454,61 @@ class Simulator:
         self.physics_steps += n_steps
         self.time = self.physics_steps * dt
         self.ode_seconds += ode_s
-        if len(log) > 100_000:
+        if len(log) > TOUCH_LOG_FLUSH:
             self.update_contact_filter()
         self._check_divergence()
+
+    def _step_compiled(
+        self, q_target: Sequence[float], n_steps: int, on_step: Callable[[], None] | None
+    ) -> None:
+        """step_control on the compiled loop: the same steps, results and checks."""
+        if len(q_target) != self.n_joints:
+            raise ValueError(f"{len(q_target)} PD targets given, need {self.n_joints}")
+        if n_steps <= 0:
+            n_steps = 0
+        need = self._touch_n + n_steps
+        if need > len(self._touch_buf):
+            grown = np.zeros(max(need, TOUCH_LOG_FLUSH + 1024), dtype=np.int64)
+            grown[: self._touch_n] = self._touch_buf[: self._touch_n]
+            self._touch_buf = grown
+        loop = self._cloop
+        if isinstance(on_step, StepReward) or on_step is None:
+            kind = 0 if on_step is None else cloop.REWARD_KINDS[on_step.kind]
+            acc = on_step.acc if kind else None
+            code, total, ode_s = loop.run(q_target, n_steps, kind, on_step.k if kind else 0.0,
+                                          acc[0] if kind else 0.0, self._touch_buf,
+                                          self._touch_n, self.profile)
+            if kind:
+                acc[0] = total
+            self._touch_n += n_steps
+        else:  # any other per-step callable: one compiled step at a time, then the callable
+            code, ode_s = cloop.OK, 0.0
+            for _ in range(n_steps):
+                code, _, dt_ode = loop.run(q_target, 1, 0, 0.0, 0.0, self._touch_buf,
+                                           self._touch_n, self.profile)
+                ode_s += dt_ode
+                self._touch_n += 1
+                on_step()
+        self.physics_steps += n_steps
+        self.time = self.physics_steps * self.dt
+        self.ode_seconds += ode_s
+        if self._touch_n > TOUCH_LOG_FLUSH:
+            self.update_contact_filter()
+        if code != cloop.OK:
+            self._check_divergence()  # the same checks in Python, for the same message
+            raise SimulationDiverged(f"divergence at t={self.time:.4f} s")  # unreachable
 
     @property
     def contact_points(self) -> int:
         """Contact points created since the reset, summed over physics steps."""
+        if self._cloop is not None:
+            return self._cloop.contacts
         return self._counters[0]
 
     def last_torques(self) -> np.ndarray:
         """The 17 PD torques applied in the last physics step (clipped to ±tau_max)."""
+        if self._cloop is not None:
+            return self._cloop.taus.copy()
         return np.array(self._taus)
 
     def _check_divergence(self) -> None:
@@ -427,18 +538,25 @@ class Simulator:
         Returns the filtered contact level per link; a link counts as touching the floor while
         its level is above 0.1. Whether a link touched since :meth:`mark_contacts` is kept too.
         """
-        if not self._touch_log:
+        if self._touch_n:
+            masks = self._touch_buf[: self._touch_n].copy()
+            self._touch_n = 0
+        elif self._touch_log:
+            masks = np.asarray(self._touch_log, dtype=np.int64)
+            self._touch_log.clear()
+        else:
             return self.contact_level
-        masks = np.asarray(self._touch_log, dtype=np.int64)
-        self._touch_log.clear()
+        from scipy import signal
+
+        if self._filter_ba is None:
+            self._filter_ba = _contact_filter(self.dt)
+        b, a = self._filter_ba
         flags = ((masks[:, None] >> np.arange(self.n_links)) & 1).astype(float)
         if self._filter_zi is None:
             # reset at the episode's first step, pre-run to steady state on that step's flags
-            zi0 = signal.lfilter_zi(self._filter_b, self._filter_a)
+            zi0 = signal.lfilter_zi(b, a)
             self._filter_zi = zi0[:, None] * flags[0][None, :]
-        y, self._filter_zi = signal.lfilter(
-            self._filter_b, self._filter_a, flags, axis=0, zi=self._filter_zi
-        )
+        y, self._filter_zi = signal.lfilter(b, a, flags, axis=0, zi=self._filter_zi)
         self.contact_level = y[-1]
         self._touched_since_mark |= (y > CONTACT_THRESHOLD).any(axis=0)
         return self.contact_level
@@ -482,7 +600,7 @@ class Simulator:
         return np.array(self._w.bodies[BASE].getRotation()).reshape(3, 3)
 
     def heading(self) -> float:
-        """psi = atan2(R12, R02): the floor projection of the body z axis (algorithms.md §7)."""
+        """psi = atan2(R12, R02): floor projection of the body z axis (docs/algorithms.md §7)."""
         r = self._w.bodies[BASE].getRotation()
         return math.atan2(r[5], r[2])
 

@@ -1,17 +1,16 @@
 """Turning left / right: turn about the z axis as fast as possible [P §4.1].
 
-SkyAI tn2 (humanoid-model.md §5.2), per 0.2 ms physics step, not multiplied by dt:
+SkyAI tn2 (docs/humanoid-model.md §5.2), per 0.2 ms physics step, not multiplied by dt:
 r = ±0.0005 wz - 0.0001 ||(vx, vy)|| (left +, right -).
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 
 from robot.model import BASE
-from robot.sim import Simulator
+from robot.sim import Simulator, StepReward
 from tasks.base import Task
 
 
@@ -25,7 +24,7 @@ class Turn(Task):
         if self.direction not in (1, -1):
             raise ValueError(f"turn direction={self.direction!r} must be +1 (left) or -1 (right)")
 
-    def make_step_reward(self, sim: Simulator) -> Callable[[], None]:
+    def make_step_reward(self, sim: Simulator) -> StepReward:
         body = sim.bodies[BASE]
         lin, ang = body.getLinearVel, body.getAngularVel
         k = 0.0005 * self.direction
@@ -35,7 +34,7 @@ class Turn(Task):
             v = lin()
             acc[0] += k * ang()[2] - 0.0001 * math.hypot(v[0], v[1])
 
-        return on_step
+        return StepReward(on_step, "tn2", acc, k)  # robot/cloop.c computes the same
 
 
 def turn_left(**kw: object) -> Turn:
