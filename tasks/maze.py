@@ -16,7 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from robot.model import HUMANOID, Model, Pose
-from robot.sim import Simulator, quat_to_rot, rot_to_quat
+from robot.sim import Simulator, StepReward, quat_to_rot, rot_to_quat
 from tasks.base import Task
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
@@ -133,7 +133,7 @@ class Maze(Task):
         def on_step() -> None:  # the maze rewards only the goal, at action boundaries
             return None
 
-        return on_step
+        return StepReward(on_step, "none", self._acc)  # nothing for the compiled loop to add
 
     def at_goal(self, sim: Simulator) -> bool:
         p, _ = sim.base_pose()
