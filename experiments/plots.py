@@ -1,4 +1,4 @@
-"""The paper's figures (§4.3, Figs. 4–7) from run files; ``lsf plot`` calls :func:`plot_runs`.
+"""The paper's figures (paper §4.3, Figs. 4–7) from run files; ``lsf plot`` calls :func:`plot_runs`.
 
 Two layers: ``make_fig4`` … ``make_fig7`` build a matplotlib Figure from loaded runs (inspectable,
 nothing written); ``write_fig4`` … ``write_fig7`` and :func:`plot_runs` take run-file paths and an

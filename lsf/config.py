@@ -1,6 +1,6 @@
 """The configuration of the learners and of LS fusion, beside the code it configures.
 
-Tags as in algorithms.md: [P] paper, [S] SkyAI, [D] a design choice of ours (each [D] is also a
+Tags as in docs/algorithms.md: [P] paper, [S] SkyAI, [D] a design choice of ours (each [D] is also a
 row of the README's "Deviations" table). The run configuration that composes these
 (``experiments.config.RunConfig``) keeps them under its ``learner`` and ``fusion`` keys;
 Dyna-MG's configuration is :class:`lsf.learners.dyna.DynaConfig`.
@@ -15,7 +15,7 @@ from robot.dof import DOF_NAMES
 
 @dataclass(frozen=True)
 class LearnerConfig:
-    """WF-DCOB with Peng's Q(λ) (paper §4.2, algorithms.md §2–4)."""
+    """WF-DCOB with Peng's Q(λ) (paper §4.2, docs/algorithms.md §2–4)."""
 
     gamma: float = 0.9  # [P]
     lam: float = 0.9  # [P] λ

@@ -122,7 +122,7 @@ class Fusion:
         return Context(st.task.name, st.pool, self.config.learner, self.config.fusion)
 
     def _supplementary(self, st: TaskState) -> None:
-        """GEN_spl(LS-hier, T) (§3.5): a new H when T's subtasks (by category) changed."""
+        """GEN_spl(LS-hier, T) (paper §3.5): a new H when T's subtasks (by category) changed."""
         categories = {n: s.task.category for n, s in self.states.items()}
         pools = {n: s.pool for n, s in self.states.items()}
         h = gen_hierarchy(st.task.subtask_category, categories, pools, st.h_spaces, self.next_h)
@@ -148,7 +148,7 @@ class Fusion:
                 out += gen_scratch(ctx, d)
                 out += gen_accel(ctx, name, name)
                 out += gen_free(ctx, d)
-        else:  # [D] §7: the maze's only pairs are (H, X_maze)
+        else:  # [D] docs/maze.md §6: the maze's only pairs are (H, X_maze)
             task = planning_task(st.task)
             for h in st.h_spaces:
                 out += gen_planning(ctx, h.name, task.x_space, h.actions, self.state_bfs(task),
@@ -215,9 +215,9 @@ class Fusion:
     def execute_subtask(
         self, sim: Simulator, parent: Task, h_space: HSpace, h: int, rng: np.random.Generator
     ) -> EpisodeResult:
-        """Action h of H: LS fusion on subtask S_h from the current state (§6.5, A11): its
-        B_cur, re-selected by UCB-Boltzmann every N_LSBh sub-episodes (no generation), runs for
-        T_sub(h) or until the parent task ends, learns, and updates its statistics."""
+        """Action h of H (docs/algorithms.md §6.5, A11): LS fusion on subtask S_h from the current
+        state: its B_cur, re-selected by UCB-Boltzmann every N_LSBh sub-episodes (no generation),
+        runs for T_sub(h) or until the parent task ends, learns, and updates its statistics."""
         fc = self.config.fusion
         sub = self.states[h_space.actions[h]]
         if sub.current is None or sub.n_t % fc.n_lsbh == 0:

@@ -1,8 +1,8 @@
 """The DCOB executor: DCOB actions run on the robot, rewarded by the task.
 
-(SkyAI BFTrans; algorithms.md §2, humanoid-model.md §3.) An action is u = (g, q_trg): interval
-factor g [s/rad] and target joint angles of a DoF configuration. From the current angles q0 it
-lasts T = g·||q_trg − q0||_∞, follows the cubic reference
+(SkyAI BFTrans; docs/algorithms.md §2, docs/humanoid-model.md §3.) An action is u = (g, q_trg):
+interval factor g [s/rad] and target joint angles of a DoF configuration. From the current
+angles q0 it lasts T = g·||q_trg − q0||_∞, follows the cubic reference
 q_ref(t) = q_trg + (q0 − q_trg)(1 − t/T)^3 sent every 5 ms control step to the PD controllers
 through C_U, and may end early by abbreviation. Its reward is the plain sum of the task's step
 rewards during it.

@@ -66,7 +66,7 @@ class Odometer:
         t = sim.time - self.t0
         return EpisodeResult(
             ret=task.sum_r,
-            R=task.sum_r / t if t > 0 else 0.0,  # §2.2
+            R=task.sum_r / t if t > 0 else 0.0,  # paper §2.2
             duration=t,
             actions=actions,
             steps=sim.physics_steps - self.steps0,
@@ -107,7 +107,7 @@ class WfDcobModule:
         abbreviation: bool = True,
         abbreviation_scale: float = 1.0,
     ) -> WfDcobModule:
-        """A module learning from scratch: wires initialised as WF-DCOB's manner (§3)."""
+        """A module learning from scratch: wires as WF-DCOB's (docs/algorithms.md §3)."""
         cp = range(dof.cp.start, dof.cp.stop)
         wf = WireFitting.from_dcob(bfs.centres(cp), bfs.neighbour_distances(cp), i_r, c, eps)
         return cls(dof, bfs, PengQLambda(wf, qcfg), abbreviation, abbreviation_scale)
@@ -140,7 +140,7 @@ class WfDcobModule:
         stop: Callable[[Simulator], bool] | None = None,
         learn: bool = True,
     ) -> EpisodeResult:
-        """A sub-episode of ``task`` from the robot's current state (LS-hierarchy, §6.5): it
+        """A sub-episode of ``task`` from the robot's current state (docs/algorithms.md §6.5): it
         ends at the first action boundary where ``duration`` has elapsed, ``stop(sim)`` holds
         (the maze ended) or the task itself ends; its last update bootstraps (not terminal)."""
         task.attach(sim)
@@ -218,7 +218,7 @@ class DynaModule:
     """Dyna-MG with Q(λ) on a discrete action space H of subtasks (LS-planning, paper §3.4).
 
     Its features are an NGnet over the task's own state (the maze: x, y, cos ψ, sin ψ); its
-    action h runs subtask ``actions[h]`` through ``execute`` (LS-hierarchy, §3.5), which the
+    action h runs subtask ``actions[h]`` through ``execute`` (LS-hierarchy, paper §3.5), which the
     engine supplies, and its reward is the task's reward over that high-level action.
     """
 

@@ -1,9 +1,9 @@
-"""UCB-Boltzmann selection of a behavior module (paper §2.3, eq. 4; algorithms.md §6.2–6.3).
+"""UCB-Boltzmann selection of a behavior module (paper §2.3, eq. 4; docs/algorithms.md §6.2–6.3).
 
     π(B) ∝ exp(R_UCB(B) / τ_lsd) = exp((R_UCB(B) − max_B' R_UCB(B')) / τ_lsd)      (eq. 4)
     τ_lsd = τ_lsd0 exp(−δ_τlsd n_T)
 
-with n_T the **per-task** 0-based episode counter (algorithms.md §8-A2). The temperature is
+with n_T the **per-task** 0-based episode counter (docs/algorithms.md §8-A2). The temperature is
 absolute, so it is to be matched by the reward scale, not rescaled (A15). The module cap
 (paper footnote 1) removes the module of minimum UCB other than B_next (``lowest_ucb_except``).
 """
@@ -18,7 +18,7 @@ from lsf.learners.approximator import boltzmann_index, boltzmann_probabilities
 
 
 def tau_lsd(n_t: int, tau_lsd0: float, delta: float) -> float:
-    """τ_lsd = τ_lsd0 exp(−δ_τlsd n_T) (§2.3 below eq. 4), n_T the task's episode counter (A2)."""
+    """τ_lsd = τ_lsd0 exp(−δ_τlsd n_T) (paper §2.3, eq. 4), n_T the task's episode counter (A2)."""
     if n_t < 0:
         raise ValueError(f"episode counter n_t={n_t!r} must be non-negative")
     return tau_lsd0 * math.exp(-delta * n_t)

@@ -1,7 +1,7 @@
-"""Reward statistics of a behavior module (paper §2.2, eqs. 1–3; algorithms.md §6.2).
+"""Reward statistics of a behavior module (paper §2.2, eqs. 1–3; docs/algorithms.md §6.2).
 
 The per-episode evaluation R = Σ_t r_t / T (``episode_R``) is used **for selection only**
-(algorithms.md §8-A14): it feeds these statistics, the UCB of eq. 3 and the "trained enough"
+(docs/algorithms.md §8-A14): it feeds these statistics, the UCB of eq. 3 and the "trained enough"
 test of the transfer LSs. The learners themselves learn from the ordinary reward r_t.
 
 After every episode of a module B (Algorithm 1, line 15; A4):
@@ -28,7 +28,7 @@ import numpy as np
 def episode_R(sum_r: float, T: float) -> float:
     """R = Σ_t r_t / T (paper §2.2), T the episode duration; 0.0 for an empty episode (T = 0).
 
-    Selection only (algorithms.md §8-A14): the learners use the ordinary reward.
+    Selection only (docs/algorithms.md §8-A14): the learners use the ordinary reward.
     """
     if T < 0.0:
         raise ValueError(f"episode duration T={T!r} must be non-negative")
@@ -58,7 +58,7 @@ class RewardStats:
 
     @property
     def sigma(self) -> float:
-        """σ̄ = sqrt(max(0, R̄² − R̄·R̄)) (§2.2; the max guards against rounding below 0)."""
+        """σ̄ = sqrt(max(0, R̄² − R̄·R̄)) (paper §2.2; the max guards against rounding below 0)."""
         return math.sqrt(max(0.0, self.r2_mean - self.r_mean * self.r_mean))
 
     def update(self, R: float, alpha_r: float) -> None:
@@ -78,7 +78,7 @@ class RewardStats:
         return self.r_mean + f_ucb * self.sigma
 
     def trained_enough(self, sigma_th: float) -> bool:
-        """σ_max > 0 and σ̄/σ_max < σ_th (paper §3.2 condition (2); algorithms.md §6.2, A4)."""
+        """σ_max > 0 and σ̄/σ_max < σ_th (paper §3.2 condition (2); docs/algorithms.md §6.2, A4)."""
         return self.sigma_max > 0.0 and self.sigma / self.sigma_max < sigma_th
 
     def state_dict(self) -> dict[str, np.ndarray]:

@@ -4,7 +4,7 @@ A configuration's command u (dimension d) drives the 17 joint targets through q*
 state is x = C_X x_w in the layout (z, qw, qx, qy, qz | q (d) | v (3), w (3) | dq (d)), 11 + 2d
 values, where x_w is the simulator's full 45-value state (robot.sim.Simulator.full_state).
 
-C_X follows algorithms.md A6: its joint blocks are pinv(C_U), so that C_X^# has C_U as joint
+C_X follows docs/algorithms.md A6: its joint blocks are pinv(C_U), so that C_X^# has C_U as joint
 blocks and the freeing matrices are exact (SkyAI's C_X only selects the left joint of each
 coupled group; A6 explains why that breaks LS-freeing).
 """
@@ -21,8 +21,8 @@ N_BASE_POSE = 5  # z, qw, qx, qy, qz
 N_BASE_VEL = 6  # vx, vy, vz, wx, wy, wz
 FULL_STATE_DIM = N_BASE_POSE + N_JOINTS + N_BASE_VEL + N_JOINTS  # 45
 
-#: Command dimension -> [(joint, sign), ...] for each configuration (algorithms.md §2,
-#: humanoid-model.md §4).
+#: Command dimension -> [(joint, sign), ...] for each configuration (docs/algorithms.md §2,
+#: docs/humanoid-model.md §4).
 COUPLINGS: dict[int, tuple[tuple[tuple[int, int], ...], ...]] = {
     3: (((1, 1), (3, 1), (4, 1), (6, 1)), ((8, 1), (13, 1)),
         ((9, 1), (14, 1), (10, -1), (15, -1))),
@@ -50,7 +50,7 @@ STATE_JOINTS: dict[int, tuple[int, ...]] = {
 
 DOF_NAMES = tuple(COUPLINGS)
 
-#: Freeing directions (algorithms.md A7): the exact inclusions among the configurations.
+#: Freeing directions (docs/algorithms.md A7): the exact inclusions among the configurations.
 FREEING_DIRECTIONS: tuple[tuple[int, int], ...] = ((3, 5), (5, 6), (5, 7), (6, 7), (4, 16), (7, 16))
 
 

@@ -1,4 +1,4 @@
-"""The humanoid model: every figure of SkyAI's humanoid01 (humanoid-model.md §1–5), once.
+"""The humanoid model: every figure of SkyAI's humanoid01 (docs/humanoid-model.md §1–5), once.
 
 Everything that describes the robot lives here and only here: the simulator (robot/sim.py), the
 tests and the pure-C benchmark driver (bench/sim_c.c, through :func:`export_text`) read it.

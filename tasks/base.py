@@ -19,7 +19,7 @@ CRAWL_REWARDS = ("cr2", "cr")
 
 @dataclass(frozen=True)
 class TaskConfig:
-    """Episode rules shared by the primitive tasks (paper §4.1, algorithms.md §7, A17)."""
+    """Episode rules shared by the primitive tasks (paper §4.1, docs/algorithms.md §7, A17)."""
 
     start_pose: str = "lying"  # [P] every task starts lying face-down and stationary
     max_time: float = 20.0  # [P] episode ends if t > 20 s ...

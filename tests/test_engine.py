@@ -1,4 +1,4 @@
-"""The LS fusion engine (lsf/engine.py, Algorithm 1 of the paper; algorithms.md §6.3–6.5,
+"""The LS fusion engine (lsf/engine.py, Algorithm 1 of the paper; docs/algorithms.md §6.3–6.5,
 A2, A11–A13) on the real code and the real ODE engine.
 
 Selection and the module cap are driven directly through ``Fusion._select`` on hand-made pools;

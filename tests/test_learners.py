@@ -1,4 +1,4 @@
-"""The learners: wire-fitting (algorithms.md §3), Peng's Q(lambda) (§4), Dyna-MG (§5).
+"""The learners: wire-fitting (docs/algorithms.md §3), Peng's Q(lambda) (§4), Dyna-MG (§5).
 
 Features in the learning tests are small normalised Gaussians (the NGnet form of §1) written
 here, so these tests depend on nothing but the learners.
@@ -252,7 +252,7 @@ def test_gradient_is_clipped_and_only_theta_trace_is_clamped() -> None:
 def reference_update(
     theta: np.ndarray, e: np.ndarray, prev: tuple[float, float, np.ndarray], r: float, vn: float
 ) -> tuple[np.ndarray, np.ndarray]:
-    """The pseudo-code of algorithms.md §4 with alpha 0.3, gamma 0.9, lam 0.9, TraceMax 1."""
+    """The pseudo-code of docs/algorithms.md §4 with alpha 0.3, gamma 0.9, lam 0.9, TraceMax 1."""
     q_old, v_old, g_old = prev
     d_v, d_q = r + 0.9 * vn - v_old, r + 0.9 * vn - q_old
     theta = theta + 0.3 * d_v * e + 0.3 * d_q * g_old

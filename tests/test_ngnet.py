@@ -1,4 +1,4 @@
-"""NGnet features and d_k (algorithms.md §1), our BF-set generators and default sets.
+"""NGnet features and d_k (docs/algorithms.md §1), our BF-set generators and default sets.
 
 The default sets are compared with SkyAI's files in /work/shared/reference/skyai-ngnet/ (GPL
 data, read at test time only; those tests skip when the folder is absent).
@@ -29,7 +29,7 @@ SKYAI_FILES = {
     6: "ngnet_bq6dof01.dat",
     7: "ngnet_bq7dof04.dat",
 }
-#: Mean nearest-centre distances over the joint angles (humanoid-model.md §6).
+#: Mean nearest-centre distances over the joint angles (docs/humanoid-model.md §6).
 SKYAI_NEAREST = {3: 1.11, 4: 1.57, 5: 1.69, 6: 1.59, 7: 1.71}
 DEFAULT_DOFS = tuple(SKYAI_FILES)
 
@@ -40,7 +40,7 @@ needs_skyai = pytest.mark.skipif(
 
 # ------------------------------------------------------------------------- SkyAI file parser
 def _parse_tgaussian_units(text: str) -> tuple[np.ndarray, np.ndarray]:
-    """(mu (K, n), invSigma (K, n, n)) from liblora's TGaussianUnit text (humanoid-model.md §6)."""
+    """(mu (K, n), invSigma (K, n, n)) from TGaussianUnit text (docs/humanoid-model.md §6)."""
     mus, invs = [], []
     block = mu = inv = None
     size = 0

@@ -2,7 +2,7 @@
 PD control, joint stops, poses, determinism, self-collision, contact sensing, DoF maps, errors
 and ``lsf robot info``.
 
-The figures come from /work/shared/reference/humanoid-model.md (§1–5) and algorithms.md (§2,
+The figures come from docs/humanoid-model.md (§1–5) and docs/algorithms.md (§2,
 §6.4, A6, A7); each test states what a user relies on. Simulations are short (the whole file
 runs in well under a minute on 2 shared cores); the 5 s lying hold is shared by a module fixture.
 """
@@ -122,7 +122,7 @@ def test_standing_head_top_height_is_0328_m(make_sim: MakeSim) -> None:
     head = sim.bodies[HEAD]
     z_top = head.getPosition()[2] + 0.5 * M.links[HEAD].size[2]
     assert abs(z_top - 0.328) <= 0.002
-    assert abs(z_top - 0.32807) < 1e-6  # humanoid-model.md §1.3, exact
+    assert abs(z_top - 0.32807) < 1e-6  # docs/humanoid-model.md §1.3, exact
     # feet bottoms on the floor: the standing pose is not floating nor sunk
     for foot in (12, 17):
         z_bottom = sim.bodies[foot].getPosition()[2] - 0.5 * M.links[foot].size[2]
@@ -359,7 +359,7 @@ def test_self_collision_acts_and_joined_pairs_do_not_touch(make_sim: MakeSim) ->
 
 # ------------------------------------------------------------------ 10: DoF configurations
 
-#: algorithms.md §2 / humanoid-model.md §4, transcribed independently: joint -> (dim, sign).
+#: docs/algorithms.md §2, docs/humanoid-model.md §4, transcribed independently: joint -> (dim, sign)
 SPEC_COUPLING: dict[int, dict[int, tuple[int, int]]] = {
     3: {1: (0, 1), 3: (0, 1), 4: (0, 1), 6: (0, 1), 8: (1, 1), 13: (1, 1),
         9: (2, 1), 14: (2, 1), 10: (2, -1), 15: (2, -1)},

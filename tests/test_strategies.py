@@ -1,5 +1,5 @@
 """The learning strategies (lsf/strategies): when each generator proposes a module, and what the
-transfer LSs build (paper §3, algorithms.md §6.4–6.5, A5–A7).
+transfer LSs build (paper §3, docs/algorithms.md §6.4–6.5, A5–A7).
 
 Generators are driven on hand-made pools (``Context``); the transfer LSs run on real WF-DCOB
 modules (``scratch_module``) with random wire parameters. Reward statistics, UCB and selection

@@ -87,7 +87,7 @@ def test_crawl_reward_is_positive_moving_forward_and_negative_backward() -> None
         sim.step_control(lying.q, 10, task.on_step)
         total = task._acc[0]
         assert total * sign > 0
-        # r = 0.01 (v · heading) per physics step, not multiplied by dt (§5.1)
+        # r = 0.01 (v · heading) per physics step, not × dt (docs/humanoid-model.md §5.1)
         expected = 10 * 0.01 * 0.1 * (heading[0] ** 2 + heading[1] ** 2)
         assert abs(total) == pytest.approx(expected, rel=0.05)
 

@@ -29,7 +29,7 @@ class ActionValueApproximator(Protocol):
 
     @property
     def trace_slice(self) -> slice:
-        """Part of ``params`` whose trace is clamped (algorithms.md §4 replacing trace)."""
+        """Part of ``params`` whose trace is clamped (docs/algorithms.md §4 replacing trace)."""
         ...
 
     def value(self, phi: np.ndarray) -> float:
@@ -62,7 +62,7 @@ class ActionValueApproximator(Protocol):
 
 
 def boltzmann_probabilities(values: np.ndarray, tau: float) -> np.ndarray:
-    """pi(i) ∝ exp((v_i - v_max)/tau) (algorithms.md §3 Exploration); tau <= 0 gives the greedy
+    """pi(i) ∝ exp((v_i - v_max)/tau) (docs/algorithms.md §3 Exploration); tau <= 0 gives the greedy
     distribution (uniform over the maximisers)."""
     v = np.asarray(values, dtype=float)
     vmax = v.max()
@@ -81,7 +81,7 @@ def boltzmann_index(values: np.ndarray, tau: float, rng: np.random.Generator) ->
 
 
 def clip_norm(g: np.ndarray, max_norm: float | None) -> np.ndarray:
-    """In place: scale g so that ||g||_2 <= max_norm (SkyAI GradientMax, algorithms.md §3)."""
+    """In place: scale g so that ||g||_2 <= max_norm (SkyAI GradientMax, docs/algorithms.md §3)."""
     if max_norm is not None and max_norm > 0.0:
         norm = float(np.sqrt(np.dot(g, g)))
         if norm > max_norm:

@@ -1,8 +1,8 @@
 """Our own NGnet BF sets: grid and bubble-packing generators and the default set per DoF.
 
-The generators follow SkyAI's gen-grid and gen-bubble as described in humanoid-model.md §6; they
+The generators follow SkyAI's gen-grid and gen-bubble (docs/humanoid-model.md §6); they
 are pure functions of their arguments (the bubble packing takes an explicit seed). The default
-sets (algorithms.md §1: SkyAI's sizes and widths for each DoF configuration) are generated once
+sets (docs/algorithms.md §1: SkyAI's sizes and widths for each DoF configuration) are generated once
 by :func:`generate_default_bfsets` (``python -m lsf.learners.bfsets``), stored as .npz files in
 ``bfsets_data/`` and only loaded afterwards (:func:`default_bfset`).
 """
@@ -25,7 +25,7 @@ from scipy.spatial import cKDTree
 from lsf.learners.ngnet import NGnet
 from robot.dof import STATE_JOINTS, dof_config
 
-#: Inverse variance of a "don't care" dimension (sigma = 1000; humanoid-model.md §6).
+#: Inverse variance of a "don't care" dimension (sigma = 1000; docs/humanoid-model.md §6).
 DONT_CARE_INV_SIGMA = 1e-6
 DATA_DIR = Path(__file__).with_name("bfsets_data")
 
@@ -53,7 +53,7 @@ def grid_centres(levels: Sequence[int], bounds: Bounds) -> np.ndarray:
     """(prod N_r, n) centres min_r + k (max_r - min_r)/(N_r - 1), the midpoint when N_r = 1.
 
     Every combination of levels is used; the first dimension changes fastest (gen-grid,
-    humanoid-model.md §6).
+    docs/humanoid-model.md §6).
     """
     lo, hi = _bounds(bounds)
     lv = np.asarray(levels, dtype=int)
@@ -90,7 +90,7 @@ def grid(
     sigma: Literal["auto"] | Sequence[float] | np.ndarray = "auto",
     dims: Sequence[int] | np.ndarray | None = None,
 ) -> NGnet:
-    """A grid NGnet (gen-grid, humanoid-model.md §6), diagonal and shared by all units.
+    """A grid NGnet (gen-grid, docs/humanoid-model.md §6), diagonal and shared by all units.
 
     ``sigma`` is "auto" or the per-dimension standard deviations; ``dims`` are the state
     indices the dimensions stand for (default 0..n-1).
@@ -107,7 +107,7 @@ def grid(
 
 
 # ------------------------------------------------------------------------------------ bubbles
-#: gen-bubble's constants (humanoid-model.md §6).
+#: gen-bubble's constants (docs/humanoid-model.md §6).
 SPRING_K = 1.0
 BUBBLE_MASS, BUBBLE_DAMPING = 5.0, 2.0
 RADIUS_MASS, RADIUS_DAMPING, RADIUS_FORCE = 5.0, 10.0, 0.1
@@ -209,7 +209,7 @@ def pack_bubbles(
     step: float = 0.1,
     max_steps: int = 50_000,
 ) -> BubblePacking:
-    """Bubble packing (gen-bubble, humanoid-model.md §6) of n equal spheres in a box.
+    """Bubble packing (gen-bubble, docs/humanoid-model.md §6) of n equal spheres in a box.
 
     Start: centres uniform in the box, R = 0.5 (mean range) / n^(1/dim). Then damped dynamics
     (explicit Euler, ``step``) until the 100-step moving average of the largest acceleration
@@ -251,7 +251,7 @@ def bubble(
     max_steps: int = 50_000,
 ) -> NGnet:
     """A bubble-packed NGnet: centres from :func:`pack_bubbles`, sigma = sratio R for every unit
-    and dimension (don't-care 1e-6 where min = max; humanoid-model.md §6)."""
+    and dimension (don't-care 1e-6 where min = max; docs/humanoid-model.md §6)."""
     packing = pack_bubbles(n, bounds, margin=margin, seed=seed, step=step, max_steps=max_steps)
     if not packing.converged:
         warnings.warn(
@@ -271,8 +271,8 @@ def bubble(
 # ------------------------------------------------------------------------------- default sets
 QY_STATE_INDEX = 3
 QY_RANGE = (-1.0, 1.0)
-#: Centre ranges per joint: the rounded joint limits of humanoid-model.md §1.2 that SkyAI's grid
-#: files span (q1 [-1.57, 3.14], ..., q9 [-2.45, 0.18], q10 +-3.14); q2 and q7 from §1.2.
+#: Centre ranges per joint: the rounded joint limits (docs/humanoid-model.md §1.2) that SkyAI's
+#: grid files span (q1 [-1.57, 3.14], ..., q9 [-2.45, 0.18], q10 +-3.14); q2 and q7 from §1.2.
 JOINT_RANGES: dict[int, tuple[float, float]] = {
     1: (-1.57, 3.14),
     2: (-3.11, 0.26),
@@ -288,7 +288,7 @@ JOINT_RANGES: dict[int, tuple[float, float]] = {
 
 @dataclass(frozen=True)
 class DefaultSpec:
-    """How a default set is made: SkyAI's layout and size for the configuration (§1, §6)."""
+    """How a default set is made: SkyAI's layout and size (docs/algorithms.md §1)."""
 
     kind: Literal["grid", "bubble"]
     size: int | tuple[int, ...]  # bubble count, or grid levels

@@ -1,6 +1,6 @@
 """Linear action-value function over a discrete action set (SkyAI avf_linear_discaction).
 
-Q(x, a) = theta_a^T phi(x), gradient phi in block a, Boltzmann over Q(x, .) (algorithms.md §4,
+Q(x, a) = theta_a^T phi(x), gradient phi in block a, Boltzmann over Q(x, .) (docs/algorithms.md §4,
 last item). Used by Dyna-MG (dyna.py) and as a plain linear Q(lambda) learner.
 """
 

@@ -1,9 +1,9 @@
-"""Normalised Gaussian network (NGnet) basis functions (algorithms.md §1).
+"""Normalised Gaussian network (NGnet) basis functions (docs/algorithms.md §1).
 
 A BF set is K Gaussians over n state dimensions ``dims`` (indices into the state vector x of a
 DoF configuration, robot/dof.py). Only those dimensions are evaluated: SkyAI's "don't care"
 dimensions (inverse variance 1e-6) are almost constant over the units and cancel in the
-normalisation (algorithms.md §1), so a set simply leaves them out of ``dims``.
+normalisation (docs/algorithms.md §1), so a set simply leaves them out of ``dims``.
 
 Features are phi_k(x) = G_k(x) / sum_j G_j(x) with
 G_k(x) = sqrt(det Lambda_k) exp(-1/2 (x - mu_k)^T Lambda_k (x - mu_k)), Lambda_k = Sigma_k^-1,
@@ -51,7 +51,7 @@ def _as_indices(state_dims: StateDims, size: int | None = None) -> np.ndarray:
 
 @dataclass(frozen=True, eq=False)
 class NGnet:
-    """K normalised Gaussians over the state dimensions ``dims`` (algorithms.md §1).
+    """K normalised Gaussians over the state dimensions ``dims`` (docs/algorithms.md §1).
 
     Give exactly one of ``inv_sigma_diag`` (K, n), the diagonal of each Sigma_k^-1, or
     ``inv_sigma`` (K, n, n), the full (symmetric positive definite) Sigma_k^-1.
@@ -125,7 +125,7 @@ class NGnet:
         return self._half_logdet[None, :] - 0.5 * quad
 
     def features_batch(self, X: np.ndarray) -> np.ndarray:  # noqa: N803
-        """(N, K) phi(x) for each row of X: softmax of log G_k (algorithms.md §1)."""
+        """(N, K) phi(x) for each row of X: softmax of log G_k (docs/algorithms.md §1)."""
         X = np.atleast_2d(np.asarray(X, dtype=float))  # noqa: N806
         out = np.empty((X.shape[0], self.K))
         for start in range(0, X.shape[0], _BATCH_ROWS):
@@ -152,12 +152,12 @@ class NGnet:
         return self.mu[:, self.positions_of(state_dims)]
 
     def neighbour_distances(self, cp_dims: StateDims) -> np.ndarray:
-        """(K,) DCOB's neighbour distances (algorithms.md §1, used in §2 and §3):
+        """(K,) DCOB's neighbour distances (docs/algorithms.md §1, used in §2 and §3):
 
         d_k = max(min_{k' != k} ||C_p mu_k - C_p mu_k'||_2, sqrt lambda_max(C_p Sigma_k C_p^T)).
 
         ``cp_dims`` are the state indices of the joint angles (e.g. ``DofConfig.cp``). Square
-        roots of eigenvalues above 500 are ignored; if all are, the term is 500 (algorithms.md §1).
+        roots of eigenvalues above 500 are ignored; if all are, the term is 500 (§1).
         With K = 1 the nearest-centre term is 0.
         """
         pos = self.positions_of(cp_dims)

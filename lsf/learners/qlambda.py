@@ -1,4 +1,4 @@
-"""Peng's Q(lambda) for variable-duration actions, in SkyAI's order (algorithms.md §4; SkyAI
+"""Peng's Q(lambda) for variable-duration actions, in SkyAI's order (docs/algorithms.md §4; SkyAI
 td_generic_fa.cpp update_with_ql), over any ``ActionValueApproximator`` (approximator.py).
 
 One TD update happens at each action boundary (semi-MDP: a constant gamma per decision, R the
@@ -34,7 +34,7 @@ from lsf.learners.schedules import AlphaForm, alpha_schedule, tau_schedule
 
 @dataclass(frozen=True)
 class QLambdaConfig:
-    """Peng's Q(lambda) parameters (algorithms.md §4; P §4.2 for gamma, lam, tau0, tau_decay).
+    """Peng's Q(lambda) parameters (docs/algorithms.md §4; P §4.2 for gamma, lam, tau0, tau_decay).
 
     ``trace_max`` / ``grad_max``: None takes the approximator's default (WF: 1e10 on theta only
     and 1.0; linear: 1.0 and none); math.inf disables the clamp / clip.
@@ -98,13 +98,13 @@ class PengQLambda:
     # ------------------------------------------------------------------ schedules
     @property
     def alpha(self) -> float:
-        """alpha(N) (algorithms.md §4 Step size, §8-A1)."""
+        """alpha(N) (docs/algorithms.md §4 Step size, §8-A1)."""
         c = self.config
         return alpha_schedule(self.n_episodes, c.alpha0, c.alpha_decay, c.alpha_min, c.alpha_form)
 
     @property
     def tau(self) -> float:
-        """tau(N) = tau0 e^{-delta_tau N} (algorithms.md §3 Exploration)."""
+        """tau(N) = tau0 e^{-delta_tau N} (docs/algorithms.md §3 Exploration)."""
         return tau_schedule(self.n_episodes, self.config.tau0, self.config.tau_decay)
 
     def discount(self, duration: float | None = None) -> float:
@@ -152,7 +152,7 @@ class PengQLambda:
         terminal: bool,
         duration: float | None = None,
     ) -> float:
-        """Last update and N += 1 (algorithms.md §8-A9): a true terminal goal uses Vn = 0, a
+        """Last update and N += 1 (docs/algorithms.md §8-A9): a true terminal goal uses Vn = 0, a
         time-out or fall bootstraps from V(x_final). Returns the last dQ."""
         self._require_episode()
         if terminal:

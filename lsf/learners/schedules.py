@@ -1,6 +1,6 @@
 """Step-size and temperature schedules of the learners, as functions of an episode count N.
 
-N is always the learner's (behavior module's) own count of completed episodes (algorithms.md
+N is always the learner's (behavior module's) own count of completed episodes (docs/algorithms.md
 §8-A3), 0 during its first episode.
 """
 
@@ -19,7 +19,7 @@ def alpha_schedule(
     alpha_min: float = 0.05,
     form: AlphaForm = "max",
 ) -> float:
-    """Q(lambda) step size (algorithms.md §4, §8-A1).
+    """Q(lambda) step size (docs/algorithms.md §4, §8-A1).
 
     ``form="max"`` (default, SkyAI): clamp(alpha0 e^{-decay N}, alpha_min, alpha0), i.e.
     max(alpha_min, alpha0 e^{-decay N}). ``form="min"``: the paper's printed
@@ -34,7 +34,7 @@ def alpha_schedule(
 
 
 def tau_schedule(n: int, tau0: float = 2.0, tau_decay: float = 0.02) -> float:
-    """Boltzmann temperature tau = tau0 e^{-delta_tau N} (algorithms.md §3 Exploration, P §4.2)."""
+    """Boltzmann temperature tau = tau0 e^{-delta_tau N} (§3 Exploration, P §4.2)."""
     return tau0 * math.exp(-tau_decay * n)
 
 

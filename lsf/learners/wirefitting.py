@@ -1,4 +1,4 @@
-"""Wire-fitting action-value function of WF-DCOB (algorithms.md §3; Baird & Klopf; SkyAI
+"""Wire-fitting action-value function of WF-DCOB (docs/algorithms.md §3; Baird & Klopf; SkyAI
 avf_wire_fitting_smpl.cpp / avf_wire_fitting_disc.cpp).
 
 W wires, wire i = k*N_I + j for BF k and interval option j. Wire i has value weights theta_i
@@ -19,13 +19,13 @@ from lsf.learners.approximator import boltzmann_index, boltzmann_probabilities, 
 
 #: WF-DCOB interval ranges I_R [P §4.2, S]
 DEFAULT_I_R: tuple[tuple[float, float], ...] = ((0.05, 0.1), (0.1, 0.2), (0.2, 0.3))
-#: SkyAI humanoid SmoothingFactor c and Tiny eps (algorithms.md §3, §8-A16)
+#: SkyAI humanoid SmoothingFactor c and Tiny eps (docs/algorithms.md §3, §8-A16)
 DEFAULT_C = 1e-3
 DEFAULT_EPS = 1e-4
 
 
 class Interpolation(NamedTuple):
-    """Intermediate quantities of the interpolator at (x, a) (algorithms.md §3)."""
+    """Intermediate quantities of the interpolator at (x, a) (docs/algorithms.md §3)."""
 
     q: np.ndarray  # (W,) wire values q_i
     m: int  # argmax_i q_i
@@ -91,7 +91,7 @@ class WireFitting:
         c: float = DEFAULT_C,
         eps: float = DEFAULT_EPS,
     ) -> WireFitting:
-        """Initialise from DCOB (algorithms.md §3 Initialization): theta = 0 and wire
+        """Initialise from DCOB (docs/algorithms.md §3 Initialization): theta = 0 and wire
         i = k*N_I + j has U_i = (midpoint of I_R[j], C_p mu_k).
 
         ``centres`` (K, D) are the BF centres in joint-angle space C_p mu_k, ``d_k`` (K,) their
@@ -157,7 +157,7 @@ class WireFitting:
         return self.theta @ phi
 
     def interpolate(self, phi: np.ndarray, a: np.ndarray) -> Interpolation:
-        """The interpolator at (x, a) (algorithms.md §3):
+        """The interpolator at (x, a) (docs/algorithms.md §3):
         D_i = ||a - U_i||^2 + c (q_max - q_i) + eps, Q = (sum_i q_i/D_i) / (sum_i 1/D_i)."""
         q = self.theta @ phi
         m = int(np.argmax(q))

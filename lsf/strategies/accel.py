@@ -3,7 +3,7 @@
 For each B_src on (Ũ, X) that is trained enough (σ̄/σ̄_max < σ_th) and has no LS-accel child in
 B_T, the new module copies the BFs and wire values and multiplies every interval factor g and
 both ends of every range in I_R by f_accel < 1 (eqs. 5–6): it transfers the policy and its
-physical limits. Statistics are copied from the source (§2.2, A5).
+physical limits. Statistics are copied from the source (paper §2.2, A5).
 """
 
 from __future__ import annotations

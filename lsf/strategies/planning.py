@@ -32,7 +32,7 @@ def state_bfs(centres: np.ndarray, widths: np.ndarray) -> NGnet:
 
 
 def maze_bfs(cfg: MazeConfig) -> NGnet:
-    """Dyna's 200 BFs of X_maze (5×5 positions × 8 headings, §7) as an NGnet."""
+    """Dyna's 200 BFs of X_maze (5×5 positions × 8 headings, docs/maze.md §4) as an NGnet."""
     return state_bfs(*bf_layout(cfg))
 
 
@@ -58,7 +58,7 @@ def gen_planning(
     """GEN_bhv(LS-pln, H, X, Task) for a discrete space ``u_space`` of ``actions``."""
     if any(b.ls == LS_PLANNING for b in ctx.on_pair(u_space, x_space)):
         return []
-    qcfg = qlambda_config(ctx.learner)  # τ0 = 2, δτ = 0.02 ([D] §5: no values in the paper)
+    qcfg = qlambda_config(ctx.learner)  # τ0 = 2, δτ = 0.02 ([D] docs/algorithms.md §5)
     return [Candidate(
         LS_PLANNING, None, u_space, x_space, RewardStats.zero(),
         lambda: planning_module(actions, bfs, observe_state, dyna, qcfg),
