@@ -219,6 +219,33 @@ def test_relative_links_resolve(name: str) -> None:
     assert not bad, f"{name} links to missing files: {bad}"
 
 
+CODE_PATH = re.compile(r"`((?:[\w.-]+/)+[\w.-]+\.(?:py|c|json|md|npz|txt|toml))\b")
+
+
+@pytest.mark.parametrize("name", [p.name for p in doc_files()])
+def test_files_the_docs_name_exist(name: str) -> None:
+    """A path in backticks (`robot/sim.py: Simulator.heading`) names a file of the checkout."""
+    text = (DOCS / name).read_text(encoding="utf-8")
+    missing = sorted({p for p in CODE_PATH.findall(text) if not (ROOT / p).exists()})
+    assert not missing, f"docs/{name} names files that do not exist: {missing}"
+
+
+CODE_SYMBOL = re.compile(r"`((?:[\w.-]+/)+[\w-]+\.py): (\w+)")
+
+
+@pytest.mark.parametrize("name", [p.name for p in doc_files()])
+def test_symbols_the_docs_name_are_defined_there(name: str) -> None:
+    """`robot/sim.py: Simulator.heading` needs a class, function or constant Simulator there."""
+    text = (DOCS / name).read_text(encoding="utf-8")
+    missing = []
+    for path, symbol in set(CODE_SYMBOL.findall(text)):
+        src = ROOT / path
+        code = src.read_text(encoding="utf-8") if src.exists() else ""
+        if not re.search(rf"^\s*(?:class|def)\s+{symbol}\b|^{symbol}\b\s*[:=]", code, re.M):
+            missing.append(f"{path}: {symbol}")
+    assert not missing, f"docs/{name} names what its file does not define: {sorted(missing)}"
+
+
 # ------------------------------------------------------------------ the checker itself
 @pytest.mark.parametrize(
     ("text", "bad"),
