@@ -246,6 +246,16 @@ def test_symbols_the_docs_name_are_defined_there(name: str) -> None:
     assert not missing, f"docs/{name} names what its file does not define: {sorted(missing)}"
 
 
+@pytest.mark.parametrize("name", [p.name for p in doc_files()])
+def test_tests_the_docs_name_exist(name: str) -> None:
+    """A test the docs quote as evidence (`test_lying_pose_stays_at_rest_for_5_s`) exists."""
+    named = set(re.findall(r"`(test_\w+)`", (DOCS / name).read_text(encoding="utf-8")))
+    defined = set()
+    for f in (ROOT / "tests").glob("test_*.py"):
+        defined |= set(re.findall(r"^def (test_\w+)", f.read_text(encoding="utf-8"), re.M))
+    assert named <= defined, f"docs/{name} quotes missing tests: {sorted(named - defined)}"
+
+
 # ------------------------------------------------------------------ the checker itself
 @pytest.mark.parametrize(
     ("text", "bad"),
