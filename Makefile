@@ -31,10 +31,12 @@ system:
 	  $(SUDO) apt-get update -qq && DEBIAN_FRONTEND=noninteractive $(SUDO) apt-get install -y -qq $$missing; \
 	fi
 
-# A venv of Debian's Python that sees python3-pyode; the rest pinned from PyPI.
-$(STAMP): requirements.txt pyproject.toml | system
+# A venv of Debian's Python that sees python3-pyode; the rest pinned from PyPI: the runtime, the
+# tests and lint, and the Ray extra (so that the Ray tests run too).
+REQUIREMENTS := requirements.txt requirements-dev.txt requirements-ray.txt
+$(STAMP): $(REQUIREMENTS) pyproject.toml | system
 	@[ -x $(PY) ] || /usr/bin/python3 -m venv --system-site-packages $(VENV)
-	$(PY) -m pip install -q --disable-pip-version-check -r requirements.txt
+	$(PY) -m pip install -q --disable-pip-version-check $(addprefix -r ,$(REQUIREMENTS))
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@$(PY) -c "import ode, numpy, scipy, h5py, click, matplotlib" && touch $@
 
@@ -46,8 +48,10 @@ lint: $(STAMP)
 
 # The main job: the whole HumanoidMaze sequence (4000 episodes, ~13+ CPU-hours with dWorldStep).
 # Resumes where a previous `make run` stopped.
+# The run file is the command's default, runs/maze-fusion-s$(SEED).h5, so that
+# `lsf run maze --seed $(SEED) --resume` continues it too.
 run: $(STAMP)
-	$(LSF) run maze --seed $(SEED) --out runs/maze-s$(SEED).h5 --resume
+	$(LSF) run maze --seed $(SEED) --resume
 
 # The paper's ten HumanoidMaze runs (seeds 0-9), JOBS at a time (default: every core), resumable
 # (rerun after a stop), then the figures and the maze success count. A run is ~13+ CPU-hours.
@@ -58,6 +62,10 @@ reproduce-10-runs: $(STAMP)
 # Many short interleaved Python/C pairs: the host is noisy, ratios are taken pair by pair.
 bench: $(STAMP)
 	$(LSF) bench sim --seconds 5 --repeats 7 --json --out bench/results/sim.json
+
+# Figs 4-7 of every run file under runs/ (PNG and PDF) into figures/
+plot: $(STAMP)
+	$(LSF) plot runs/*.h5 --out figures/
 
 clean:
 	rm -rf bench/build .pytest_cache .ruff_cache

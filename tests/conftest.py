@@ -15,7 +15,8 @@ import os
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
-from collections.abc import Callable  # noqa: E402  (after the BLAS set-up)
+import importlib  # noqa: E402  (after the BLAS set-up)
+from collections.abc import Callable  # noqa: E402
 
 import pytest  # noqa: E402
 
@@ -23,6 +24,20 @@ from robot.model import Pose  # noqa: E402
 from robot.sim import SimConfig, Simulator  # noqa: E402
 
 MakeSim = Callable[..., Simulator]
+
+RAY_MISSING = "Ray is not installed (pip install -r requirements-ray.txt; make setup does)"
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Tests marked ``ray`` skip, with the reason, when ``import ray`` fails."""
+    ray_items = [item for item in items if item.get_closest_marker("ray")]
+    if not ray_items:
+        return
+    try:
+        importlib.import_module("ray")
+    except ImportError:
+        for item in ray_items:
+            item.add_marker(pytest.mark.skip(reason=RAY_MISSING))
 
 
 def _make(config: SimConfig | None = None, pose: str | Pose | None = None) -> Simulator:

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import ray
 from click.testing import CliRunner
 
 from experiments.config import preset
@@ -53,10 +52,12 @@ def test_pool_writes_one_run_file_per_seed(pool_runs: tuple[list[Path], list[str
     assert not np.array_equal(a["return"], b["return"])
 
 
+@pytest.mark.ray
 def test_ray_writes_the_same_files_as_the_pool(
         pool_runs: tuple[list[Path], list[str]], tmp_path: Path) -> None:
     """The first RAY_EPISODES of the same smoke runs, on Ray: the same files and rows (a shorter
     run of a seed is the start of the longer one, so this costs a fraction of the pool's)."""
+    import ray
     pool_paths, _ = pool_runs
     paths = run_many(SEEDS, tmp_path / "ray", preset_name="smoke", task="maze", jobs=2,
                      ray_address="local", episodes=RAY_EPISODES, echo=lambda line: None)
@@ -152,8 +153,8 @@ def _closed_port() -> int:
     (["--seeds", "1,1"], "twice"),
     (["--jobs", "0"], "at least 1"),
     (["--ray", ""], "needs an address"),
-    (["--ray", "no-port"], "HOST:PORT"),
-    (["--ray", "127.0.0.1:PORT"], "no Ray cluster at 127.0.0.1"),
+    pytest.param(["--ray", "no-port"], "HOST:PORT", marks=pytest.mark.ray),
+    pytest.param(["--ray", "127.0.0.1:PORT"], "no Ray cluster at 127.0.0.1", marks=pytest.mark.ray),
 ])
 def test_cli_bad_input_exits_2(args: list[str], msg: str, tmp_path: Path) -> None:
     args = [a.replace("PORT", str(_closed_port())) for a in args]
