@@ -88,3 +88,21 @@ def test_cli_rejects_bad_arguments_in_one_line() -> None:
     out = CliRunner().invoke(cli, ["bench", "sim", "--seconds", "0"])
     assert out.exit_code == 2
     assert out.output.strip().count("\n") == 0 and "--seconds" in out.output
+
+
+def test_cli_start_up_imports_no_plotting_signal_or_ray() -> None:
+    """`lsf --help`, `lsf robot info` and `lsf show` start in well under a second: the CLI's
+    import pulls in none of matplotlib, scipy.signal or ray (each command imports its own)."""
+    import subprocess
+    import sys
+
+    heavy = ("matplotlib", "scipy.signal", "ray")
+    code = ("import sys, lsf_cli.main; "
+            f"print(','.join(m for m in {heavy!r} if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert proc.stdout.strip() == ""
+    from experiments.plots import FIGURES
+    from lsf_cli.results import FIGURES as CLI_FIGURES
+
+    assert CLI_FIGURES == FIGURES

@@ -26,7 +26,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.linalg.blas import daxpy
 
 from lsf.learners.approximator import ActionValueApproximator, clip_norm
 from lsf.learners.schedules import AlphaForm, alpha_schedule, tau_schedule
@@ -58,6 +57,8 @@ class QLambdaConfig:
 
 def _axpy(a: float, x: np.ndarray, y: np.ndarray) -> None:
     """y += a x in place, without a temporary of x's size (BLAS daxpy)."""
+    from scipy.linalg.blas import daxpy  # here: scipy.linalg costs `lsf` start-up 0.3 s
+
     if a != 0.0:
         daxpy(x, y, a=a)
 
