@@ -57,7 +57,8 @@ ENV_IDS: dict[str, str] = {
 
 def joint_limits(sim: Simulator) -> list[tuple[float, float]]:
     """Per joint (lo, hi); the ankles, without ODE stops, get ±π."""
-    return [(-math.pi, math.pi) if j.lo is None else (j.lo, j.hi) for j in sim.model.joints]
+    return [(-math.pi, math.pi) if j.lo is None or j.hi is None else (j.lo, j.hi)
+            for j in sim.model.joints]
 
 
 class HumanoidTaskEnv(gym.Env[np.ndarray, np.ndarray]):
@@ -120,7 +121,7 @@ class HumanoidTaskEnv(gym.Env[np.ndarray, np.ndarray]):
         if not np.all(np.isfinite(u)):
             raise ValueError(f"action {u} is not finite")
         sim, task = self.sim, self.task
-        q_target = self.dof.C_U @ u
+        q_target = (self.dof.C_U @ u).tolist()
         diverged = False
         task.begin_action(sim)  # zero the step-reward accumulator, mark contacts
         try:
@@ -155,6 +156,7 @@ class HumanoidTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     def _penalty(self) -> float:
         """The fall penalties of this step's contact onsets (FALL_RULE)."""
         touched = self.sim.touched_since_mark()
+        assert self._touching is not None  # set by the episode's first step
         onset = touched & ~self._touching
         self._touching = self.sim.ground_contacts()
         cfg = self.task_config
