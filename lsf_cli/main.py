@@ -180,6 +180,10 @@ from lsf_cli.reproduce import reproduce  # noqa: E402
 
 cli.add_command(reproduce)
 
+from lsf_cli.render import render  # noqa: E402
+
+cli.add_command(render)
+
 
 def main() -> None:
     cli()
