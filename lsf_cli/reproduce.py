@@ -49,17 +49,24 @@ def parse_seeds(text: str) -> list[int]:
               show_default=True)
 @click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
               show_default=True, help="dWorldStep (faithful) or QuickStep (fast, different).")
+@click.option("--episodes", type=int, default=None,
+              help="The first N episodes of the sequence (default: the preset's).")
 @click.option("--out", type=click.Path(file_okay=False, path_type=Path), default=Path("runs"),
               show_default=True, help="Directory of the run files maze-s<seed>.h5 and logs.")
 @click.option("--figures", type=click.Path(file_okay=False, path_type=Path),
               default=Path("figures"), show_default=True, help="Directory of the figures.")
 def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset_name: str,
-              step_function: str, out: Path, figures: Path) -> None:
+              step_function: str, episodes: int | None, out: Path, figures: Path) -> None:
     """Run `lsf run maze` for every seed, all cores busy, then plot them all and print how
     many runs reached the maze's goal (in one of their last 50 maze episodes).
 
     Resumable: rerun the same command after a stop; finished runs are skipped and the others
     continue from their checkpoints. Each run writes its episode lines to OUT/maze-s<seed>.log.
+
+    SIGTERM, SIGINT (Ctrl-C) or SIGHUP stop every run after its episode in progress,
+    checkpointed, then exit 128 + the signal (143, 130, 129); a second one stops them at once.
+    If this process is killed (SIGKILL), its workers stop by themselves, checkpointed.
+
     A faithful run (preset paper, 4000 episodes) costs ~13 CPU-hours or more."""
     from experiments.parallel import (
         LAST_MAZE,
@@ -79,17 +86,20 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         raise UsageError(str(e)) from None
     if jobs is not None and jobs < 1:
         raise UsageError(f"--jobs {jobs} must be at least 1")
+    if episodes is not None and episodes < 1:
+        raise UsageError(f"--episodes {episodes} must be at least 1")
     if ray_address is not None and not ray_address.strip():
         raise UsageError("--ray needs an address: auto, local or HOST:PORT")
     try:
         paths = run_many(seeds, out, preset_name=preset_name, task="maze", jobs=jobs,
                          ray_address=ray_address, step_function=step_function,
+                         episodes=episodes,
                          command=" ".join(["lsf", *sys.argv[1:]]), echo=click.echo)
     except (ValueError, RunExists, RayUnavailable, PermissionError) as e:
         raise UsageError(str(e)) from None
     except RunsInterrupted as e:
         click.echo(f"lsf reproduce: {e}", err=True)
-        sys.exit(130)
+        sys.exit(128 + e.signum)
     except RunsFailed as e:
         raise click.ClickException(str(e)) from None
     except KeyboardInterrupt:

@@ -13,8 +13,10 @@ import pytest
 from click.testing import CliRunner
 
 from experiments.config import preset
+from experiments.jobs import Job, run_progress
 from experiments.parallel import (
     MazeSuccess,
+    _Tracker,
     maze_success,
     run_many,
     success_count,
@@ -73,6 +75,28 @@ def test_ray_writes_the_same_files_as_the_pool(
         mine_cfg, their_cfg = read_config(mine), read_config(theirs)
         assert {**mine_cfg, "episodes": 0, "stages": 0} == {**their_cfg, "episodes": 0,
                                                             "stages": 0}
+
+
+def test_progress_comes_from_the_run_files_rows(
+        pool_runs: tuple[list[Path], list[str]], tmp_path: Path) -> None:
+    paths, _ = pool_runs
+    rows = read_table(paths[0])
+    eta = rows["wall_s"][-20:].mean() * 4
+    s = round(eta)
+    assert run_progress(paths[0], SMOKE_EPISODES + 4) == (
+        f"ep {SMOKE_EPISODES}/{SMOKE_EPISODES + 4} "
+        f"(ETA {s // 3600}:{s // 60 % 60:02d}:{s % 60:02d})")
+    assert run_progress(tmp_path / "none.h5", 10) is None
+    with Recorder.create(tmp_path / "empty.h5", {"episodes": 10}, command="test"):
+        pass
+    assert run_progress(tmp_path / "empty.h5", 10) is None
+    # the status line of `lsf reproduce` reads the same rows (no log text is parsed)
+    jobs = [Job(seed, str(path), "smoke", "maze", None, "step", 10, "test")
+            for seed, path in zip(SEEDS, paths, strict=True)]
+    tracker = _Tracker(jobs, 0, lambda line: None, status_every=0.0)
+    tracker.started(0)
+    line = tracker.status_line()
+    assert f"running: s0 ep {SMOKE_EPISODES}/{SMOKE_EPISODES} (ETA 0:00:00); waiting: 1" in line
 
 
 def test_rerun_skips_finished_runs(pool_runs: tuple[list[Path], list[str]]) -> None:
