@@ -15,6 +15,7 @@ import shutil
 import subprocess
 import sys
 import warnings
+from collections.abc import Sequence
 from pathlib import Path
 
 import numpy as np
@@ -128,8 +129,9 @@ class Loop:
         self._addr = (self.target.ctypes.data, self.taus.ctypes.data, self.scalars.ctypes.data)
         self._run = lib.lsf_loop_run
 
-    def run(self, target: object, n_steps: int, kind: int, k: float, acc: float,
-            touch: np.ndarray, offset: int, timers: np.ndarray | None) -> tuple[int, float, float]:
+    def run(self, target: Sequence[float] | np.ndarray, n_steps: int, kind: int, k: float,
+            acc: float, touch: np.ndarray, offset: int,
+            timers: np.ndarray | None) -> tuple[int, float, float]:
         """n_steps physics steps; masks written to touch[offset:offset + n_steps]. Returns
         (code, the new reward sum, seconds inside the world step)."""
         self.target[:] = target

@@ -122,7 +122,8 @@ def rot_to_quat(r: np.ndarray) -> tuple[float, float, float, float]:
     q = np.array(q) / np.linalg.norm(q)
     if q[0] < 0:
         q = -q
-    return tuple(float(c) for c in q)
+    w, x, y, z = (float(c) for c in q)
+    return w, x, y, z
 
 
 def axis_angle(axis: Sequence[float], angle: float) -> np.ndarray:
@@ -149,10 +150,11 @@ def forward_kinematics(model: Model, pose: Pose) -> list[tuple[np.ndarray, np.nd
     while pending:
         rest = []
         for i, j in pending:
-            if maps[j.parent] is None:
+            parent = maps[j.parent]
+            if parent is None:
                 rest.append((i, j))
                 continue
-            rp, tp = maps[j.parent]
+            rp, tp = parent
             a = np.array(j.anchor) + [0.0, 0.0, model.base_height]
             rj = axis_angle(j.axis, -pose.q[i])
             # child map = parent map ∘ (rotation rj about the zero-pose anchor a)
@@ -160,7 +162,9 @@ def forward_kinematics(model: Model, pose: Pose) -> list[tuple[np.ndarray, np.nd
         pending = rest
     out = []
     for k, link in enumerate(model.links):
-        r, t = maps[k]
+        m = maps[k]
+        assert m is not None  # every link hangs from the base
+        r, t = m
         p0 = np.array(link.pos) + [0.0, 0.0, model.base_height]
         out.append((r @ p0 + t, r @ quat_to_rot(link.quat)))
     return out
@@ -472,14 +476,16 @@ class Simulator:
             grown[: self._touch_n] = self._touch_buf[: self._touch_n]
             self._touch_buf = grown
         loop = self._cloop
+        assert loop is not None  # step_control calls this only on the compiled loop
         if isinstance(on_step, StepReward) or on_step is None:
             kind = 0 if on_step is None else cloop.REWARD_KINDS[on_step.kind]
-            acc = on_step.acc if kind else None
-            code, total, ode_s = loop.run(q_target, n_steps, kind, on_step.k if kind else 0.0,
-                                          acc[0] if kind else 0.0, self._touch_buf,
-                                          self._touch_n, self.profile)
-            if kind:
-                acc[0] = total
+            reward = on_step if kind else None  # the compiled loop adds it to reward.acc[0]
+            code, total, ode_s = loop.run(q_target, n_steps, kind,
+                                          0.0 if reward is None else reward.k,
+                                          0.0 if reward is None else reward.acc[0],
+                                          self._touch_buf, self._touch_n, self.profile)
+            if reward is not None:
+                reward.acc[0] = total
             self._touch_n += n_steps
         else:  # any other per-step callable: one compiled step at a time, then the callable
             code, ode_s = cloop.OK, 0.0
@@ -512,7 +518,7 @@ class Simulator:
         return np.array(self._taus)
 
     def _check_divergence(self) -> None:
-        w = self._w
+        w = self.world
         cfg = self.config
         rates = [h.getAngleRate() for h in w.joints]
         v = w.bodies[BASE].getLinearVel()
@@ -577,45 +583,53 @@ class Simulator:
 
     # ---------------------------------------------------------------- reading the state
     @property
+    def world(self) -> _World:
+        """The ODE world, bodies, joints and geoms that ``reset`` built."""
+        w = self._w
+        if w is None:
+            raise RuntimeError("Simulator.reset() must be called before reading the state")
+        return w
+
+    @property
     def bodies(self) -> list[ode.Body]:
-        return self._w.bodies
+        return self.world.bodies
 
     def joint_angles(self) -> np.ndarray:
-        return np.array([h.getAngle() for h in self._w.joints])
+        return np.array([h.getAngle() for h in self.world.joints])
 
     def joint_rates(self) -> np.ndarray:
-        return np.array([h.getAngleRate() for h in self._w.joints])
+        return np.array([h.getAngleRate() for h in self.world.joints])
 
     def base_pose(self) -> tuple[np.ndarray, np.ndarray]:
         """Base (torso) position and quaternion (w, x, y, z)."""
-        b = self._w.bodies[BASE]
+        b = self.world.bodies[BASE]
         return np.array(b.getPosition()), np.array(b.getQuaternion())
 
     def base_velocity(self) -> tuple[np.ndarray, np.ndarray]:
         """Base linear and angular velocity in the world frame."""
-        b = self._w.bodies[BASE]
+        b = self.world.bodies[BASE]
         return np.array(b.getLinearVel()), np.array(b.getAngularVel())
 
     def base_rotation(self) -> np.ndarray:
-        return np.array(self._w.bodies[BASE].getRotation()).reshape(3, 3)
+        return np.array(self.world.bodies[BASE].getRotation()).reshape(3, 3)
 
     def heading(self) -> float:
         """psi = atan2(R12, R02): floor projection of the body z axis (docs/algorithms.md §7)."""
-        r = self._w.bodies[BASE].getRotation()
+        r = self.world.bodies[BASE].getRotation()
         return math.atan2(r[5], r[2])
 
     def full_state(self) -> np.ndarray:
         """x_w = (z, qw, qx, qy, qz | q (17) | v (3), w (3) | dq (17)), 45 values."""
-        b = self._w.bodies[BASE]
+        b = self.world.bodies[BASE]
         return np.array(
-            (b.getPosition()[2], *b.getQuaternion(), *(h.getAngle() for h in self._w.joints),
-             *b.getLinearVel(), *b.getAngularVel(), *(h.getAngleRate() for h in self._w.joints))
+            (b.getPosition()[2], *b.getQuaternion(), *(h.getAngle() for h in self.world.joints),
+             *b.getLinearVel(), *b.getAngularVel(), *(h.getAngleRate() for h in self.world.joints))
         )
 
     def body_poses(self) -> np.ndarray:
         """(n_links, 7): position and quaternion of every link (for Fig 7 snapshots)."""
-        return np.array([(*b.getPosition(), *b.getQuaternion()) for b in self._w.bodies])
+        return np.array([(*b.getPosition(), *b.getQuaternion()) for b in self.world.bodies])
 
     def body_velocities(self) -> np.ndarray:
         """(n_links, 6): linear and angular velocity of every link."""
-        return np.array([(*b.getLinearVel(), *b.getAngularVel()) for b in self._w.bodies])
+        return np.array([(*b.getLinearVel(), *b.getAngularVel()) for b in self.world.bodies])
