@@ -71,7 +71,8 @@ class RunConfig:
         if sum(n for _, n in self.stages) != self.episodes:
             raise ValueError(f"episodes={self.episodes} differs from the stages' total")
         if self.dof not in DOF_NAMES:
-            known = ", ".join(map(str, DOF_NAMES))
+            # 16-DoF has no default BF set, so no LS-scratch agent (the paper's footnote 2)
+            known = ", ".join(str(d) for d in DOF_NAMES if d != 16)
             raise ValueError(f"unknown DoF configuration {self.dof!r}; use one of: {known}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r} must be a non-negative integer")

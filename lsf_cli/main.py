@@ -12,13 +12,13 @@ from pathlib import Path
 import click
 
 from experiments.config import PRESETS, TASKS, PhysicsConfig, preset
-from lsf_cli.errors import OneLineErrors, UsageError
+from lsf_cli.errors import OneLineErrors, OneLineGroup, UsageError
 from robot.dof import all_configs
 from robot.model import HEAD, HUMANOID
 from robot.sim import STEP_FUNCTIONS
 
 
-@click.group()
+@click.group(cls=OneLineGroup)
 def cli() -> None:
     """lsf: Learning Strategy fusion on a simulated ODE humanoid."""
 
