@@ -5,6 +5,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import Any
 
 Stages = tuple[tuple[str, int], ...]
 
@@ -26,8 +27,8 @@ class Schedule:
                 raise ValueError(f"stage {task!r} has {n} episodes; give at least 1")
 
     @classmethod
-    def of(cls, stages: Sequence[Sequence[object]]) -> Schedule:
-        return cls(tuple((str(t), int(n)) for t, n in stages))  # type: ignore[arg-type]
+    def of(cls, stages: Sequence[Sequence[Any]]) -> Schedule:
+        return cls(tuple((str(t), int(n)) for t, n in stages))
 
     @property
     def total(self) -> int:

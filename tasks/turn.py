@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import Any
 
 from robot.model import BASE
 from robot.sim import Simulator, StepReward
@@ -37,9 +38,9 @@ class Turn(Task):
         return StepReward(on_step, "tn2", acc, k)  # robot/cloop.c computes the same
 
 
-def turn_left(**kw: object) -> Turn:
+def turn_left(**kw: Any) -> Turn:
     return Turn(name="turn-left", direction=1, **kw)
 
 
-def turn_right(**kw: object) -> Turn:
+def turn_right(**kw: Any) -> Turn:
     return Turn(name="turn-right", direction=-1, **kw)

@@ -16,7 +16,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 from scipy import sparse
@@ -327,8 +327,10 @@ def build_default_bfset(d: int) -> NGnet | None:
     spec = DEFAULT_SPECS[d]
     dims, bounds = default_dims_and_bounds(d)
     if spec.kind == "grid":
+        assert isinstance(spec.size, tuple)  # levels per dimension
         return grid(spec.size, bounds, dims=dims)
-    return bubble(int(spec.size), bounds, seed=spec.seed, dims=dims)
+    assert isinstance(spec.size, int)  # the bubble count
+    return bubble(spec.size, bounds, seed=spec.seed, dims=dims)
 
 
 def default_bfset_path(d: int, directory: Path = DATA_DIR) -> Path:
@@ -347,9 +349,10 @@ def generate_default_bfsets(
         net = build_default_bfset(d)
         assert net is not None
         path = default_bfset_path(d, outdir)
-        np.savez_compressed(path, **net.state_dict())
+        arrays: dict[str, Any] = net.state_dict()
+        np.savez_compressed(path, **arrays)
         written[d] = path
-        if verbose:
+        if verbose and net.inv_sigma_diag is not None:
             sigma = 1.0 / np.sqrt(net.inv_sigma_diag.min(axis=0))
             print(
                 f"{d}-DoF: K={net.K}, sigma={np.unique(sigma.round(5)).tolist()}, "

@@ -81,6 +81,7 @@ class NGnet:
             half_logdet = 0.5 * np.log(lam).sum(axis=1)
             object.__setattr__(self, "inv_sigma_diag", lam)
         else:
+            assert self.inv_sigma is not None  # exactly one of the two (checked above)
             lam = _readonly(np.broadcast_to(self.inv_sigma, (k, n, n)))
             sign, logdet = np.linalg.slogdet(lam)
             if np.any(sign <= 0):
@@ -111,6 +112,7 @@ class NGnet:
             out = np.zeros((k, n, n))
             out[:, np.arange(n), np.arange(n)] = 1.0 / self.inv_sigma_diag
             return out
+        assert self.inv_sigma is not None
         return np.linalg.inv(self.inv_sigma)
 
     # -------------------------------------------------------------- features
@@ -121,6 +123,7 @@ class NGnet:
         if self.inv_sigma_diag is not None:
             quad = (diff * diff * self.inv_sigma_diag[None, :, :]).sum(axis=-1)
         else:
+            assert self.inv_sigma is not None
             quad = np.einsum("nkd,kde,nke->nk", diff, self.inv_sigma, diff, optimize=True)
         return self._half_logdet[None, :] - 0.5 * quad
 

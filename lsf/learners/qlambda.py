@@ -55,6 +55,11 @@ class QLambdaConfig:
     gamma_t0: float = 1.0
 
 
+#: The episode buffers between episodes (read-only, empty).
+NO_EPISODE = np.empty(0)
+NO_EPISODE.flags.writeable = False
+
+
 def _axpy(a: float, x: np.ndarray, y: np.ndarray) -> None:
     """y += a x in place, without a temporary of x's size (BLAS daxpy)."""
     from scipy.linalg.blas import daxpy  # here: scipy.linalg costs `lsf` start-up 0.3 s
@@ -83,16 +88,18 @@ class PengQLambda:
         self.grad_max = approx.default_grad_max if cfg.grad_max is None else cfg.grad_max
         self.n_episodes = int(n_episodes)
         self.in_episode = False
-        self.trace: np.ndarray | None = None  # e
-        self._g_old: np.ndarray | None = None
-        self._g_new: np.ndarray | None = None
+        #: the episode's buffers: the trace e and the clipped gradients at the running and the
+        #: next (x, a); empty between episodes
+        self.trace: np.ndarray = NO_EPISODE
+        self._g_old: np.ndarray = NO_EPISODE
+        self._g_new: np.ndarray = NO_EPISODE
         self.q_old = 0.0
         self.v_old = 0.0
         self.action: Any = None  # the action being executed (chosen at the last decision)
         self.td_error = 0.0  # last dQ
 
     @property
-    def g_old(self) -> np.ndarray | None:
+    def g_old(self) -> np.ndarray:
         """The clipped gradient of Q at the running (x, a) (read it, do not write it)."""
         return self._g_old
 
@@ -170,7 +177,7 @@ class PengQLambda:
         """Count the episode and drop the episode buffers (no update)."""
         self.n_episodes += 1
         self.in_episode = False
-        self.trace = self._g_old = self._g_new = None
+        self.trace = self._g_old = self._g_new = NO_EPISODE
         self.action = None
 
     # ------------------------------------------------------------------ the two halves
@@ -241,5 +248,5 @@ class PengQLambda:
             a = np.asarray(state["action"])
             self.action = int(a) if a.ndim == 0 and np.issubdtype(a.dtype, np.integer) else a.copy()
         else:
-            self.trace = self._g_old = self._g_new = None
+            self.trace = self._g_old = self._g_new = NO_EPISODE
             self.action = None

@@ -100,9 +100,9 @@ class WireFitting:
         centres = np.atleast_2d(np.asarray(centres, dtype=float))
         k, _ = centres.shape
         d_k = np.broadcast_to(np.asarray(d_k, dtype=float), (k,))
-        i_r = np.asarray(i_r, dtype=float).reshape(-1, 2)
-        n_i = i_r.shape[0]
-        g_range = np.tile(i_r, (k, 1))  # row k*N_I + j = I_R[j]
+        ranges = np.asarray(i_r, dtype=float).reshape(-1, 2)
+        n_i = ranges.shape[0]
+        g_range = np.tile(ranges, (k, 1))  # row k*N_I + j = I_R[j]
         wire_centres = np.repeat(centres, n_i, axis=0)
         u = np.hstack([g_range.mean(axis=1, keepdims=True), wire_centres])
         return cls(

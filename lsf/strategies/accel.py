@@ -8,6 +8,8 @@ physical limits. Statistics are copied from the source (paper §2.2, A5).
 
 from __future__ import annotations
 
+from functools import partial
+
 from lsf.learners.qlambda import PengQLambda
 from lsf.learners.wirefitting import WireFitting
 from lsf.module import WfDcobModule
@@ -38,7 +40,7 @@ def gen_accel(ctx: Context, u_space: str, x_space: str) -> list[Candidate]:
             continue
         out.append(Candidate(
             LS_ACCEL, b.id, u_space, x_space, b.stats.copy(),
-            lambda src=b.policy: accelerate(src, fc.f_accel, ctx),
+            partial(accelerate, b.policy, fc.f_accel, ctx),
             ctx.learner.tau0_transfer,
         ))
     return out

@@ -11,6 +11,8 @@ carried over (``freed_metric``), and the constraint radii cover the stretched ta
 
 from __future__ import annotations
 
+from functools import partial
+
 import numpy as np
 
 from lsf.learners.ngnet import NGnet
@@ -111,7 +113,7 @@ def gen_free(ctx: Context, d: int) -> list[Candidate]:
                 continue
             out.append(Candidate(
                 LS_FREE, b.id, dst.name, dst.name, b.stats.copy(),
-                lambda src=b.policy: free(src, dst, ctx),
+                partial(free, b.policy, dst, ctx),
                 ctx.learner.tau0_transfer,
             ))
     return out
