@@ -184,6 +184,10 @@ from lsf_cli.render import render  # noqa: E402
 
 cli.add_command(render)
 
+from lsf_cli.compare import compare  # noqa: E402
+
+cli.add_command(compare)
+
 
 def main() -> None:
     cli()

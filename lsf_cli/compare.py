@@ -1,0 +1,93 @@
+"""`lsf compare`: LS fusion and single-LS agents on one task, over seeds, side by side."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import click
+
+from experiments.config import PRESETS
+from lsf_cli.errors import OneLineErrors, UsageError
+from robot.sim import STEP_FUNCTIONS
+
+
+@click.command("compare", cls=OneLineErrors)
+@click.argument("task", metavar="TASK")
+@click.option("--agents", "agents_text", default="fusion,scratch:3", show_default=True,
+              help="Comma-separated agents: fusion, scratch:D (the single-LS agent, D-DoF).")
+@click.option("--seeds", "seeds_text", default="0-4", show_default=True,
+              help="Seeds: a range A-B, a seed, or a comma list of them.")
+@click.option("--episodes", type=int, default=None,
+              help="Episodes per run, the same for every agent (default: the preset's).")
+@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="paper",
+              show_default=True)
+@click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
+              show_default=True, help="dWorldStep (faithful) or QuickStep (fast, different).")
+@click.option("--out", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Directory of the run files, their logs, the figure and the tables.")
+@click.option("--jobs", type=int, default=None,
+              help="Runs at a time on this machine (default: one per core).")
+@click.option("--ray", "ray_address", metavar="ADDRESS", default=None,
+              help="Send the runs to Ray (auto, HOST:PORT or local), as `lsf reproduce` does.")
+@click.option("--threshold", type=float, default=None,
+              help="R for 'episodes to threshold' (default: half the best agent's final mean).")
+@click.option("--final", type=int, default=100, show_default=True,
+              help="Episodes of the final window of each run.")
+@click.option("--window", type=int, default=20, show_default=True,
+              help="Episodes of the moving mean (threshold and figure).")
+def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
+            preset_name: str, step_function: str, out: Path, jobs: int | None,
+            ray_address: str | None, threshold: float | None, final: int, window: int) -> None:
+    """Run every agent on TASK (crawl, turn-left or turn-right) for every seed with the same
+    step function and episode budget, then write OUT/compare.png (and .pdf): the seed-mean R
+    per episode per agent with a band across seeds; and OUT/compare.md and OUT/compare.json:
+    per agent the final R (mean, 95 % CI across seeds), its IQM and the episodes until the
+    moving mean of R first exceeds the threshold.
+
+    Resumable: rerun the same command after a stop; finished runs are skipped, the others
+    continue from their checkpoints."""
+    from experiments.compare import (
+        CompareError,
+        RunsIncomplete,
+        load_curves,
+        parse_agents,
+        run_agents,
+        summarise,
+        write_outputs,
+    )
+    from experiments.ray_runs import RayUnavailable
+    from experiments.runner import RunExists
+    from lsf_cli.reproduce import parse_seeds
+
+    try:
+        agents = parse_agents(agents_text)
+        seeds = parse_seeds(seeds_text)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    for name, value in (("--jobs", jobs), ("--episodes", episodes), ("--final", final),
+                        ("--window", window)):
+        if value is not None and value < 1:
+            raise UsageError(f"{name} {value} must be at least 1")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out} is a file; give a directory")
+    try:
+        paths = run_agents(task, agents, seeds, out, preset_name=preset_name,
+                           episodes=episodes, step_function=step_function, jobs=jobs,
+                           ray_address=ray_address, command=" ".join(["lsf", *sys.argv[1:]]),
+                           echo=click.echo)
+        curves, shared = load_curves(paths)
+        summary = summarise(curves, shared, threshold, final=final, window=window)
+        written = write_outputs(curves, summary, out, window=window)
+    except (CompareError, RunExists, RayUnavailable, ValueError, PermissionError) as e:
+        raise UsageError(" ".join(str(e).split())) from None
+    except RunsIncomplete as e:
+        click.echo(f"lsf compare: {e}", err=True)
+        sys.exit(130 if e.interrupted else 1)
+    for path in written:
+        click.echo(f"wrote {path}")
+    for name, a in summary["agents"].items():
+        ci = a["final_R_ci95"]
+        ci_text = "" if ci is None else f" [{ci[0]:+.3f}, {ci[1]:+.3f}]"
+        click.echo(f"{name:<12} final R {a['final_R_mean']:+.3f}{ci_text}  IQM {a['iqm']:+.3f}"
+                   f"  episodes to threshold {a['episodes_to_threshold']}")

@@ -1,0 +1,169 @@
+"""`lsf compare` (experiments/compare.py): agents, statistics, mixed runs refused, and the smoke
+comparison end to end through the run pool (real runs)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from scipy import stats
+
+from experiments.compare import (
+    Agent,
+    AgentJob,
+    CompareError,
+    Curves,
+    bootstrap_ci,
+    episodes_to,
+    iqm,
+    load_curves,
+    mean_ci,
+    moving_mean,
+    parse_agents,
+    summarise,
+)
+from experiments.record import Recorder, read_table
+from lsf_cli.main import cli
+
+
+def test_parse_agents() -> None:
+    assert parse_agents("fusion,scratch:3,scratch:7") == [
+        Agent("fusion"), Agent("scratch", 3), Agent("scratch", 7)]
+    assert [a.tag for a in parse_agents("fusion,scratch:5")] == ["fusion", "scratch-5dof"]
+    for bad, message in [("scratch", "is not an agent"), ("scratch:16", "is not an agent"),
+                         ("fusion:3", "is not an agent"), ("ppo", "is not an agent"),
+                         ("scratch:3,scratch:3", "names scratch:3 twice")]:
+        with pytest.raises(CompareError, match=message):
+            parse_agents(bad)
+
+
+def test_agent_job_config_is_the_agents_run() -> None:
+    job = AgentJob(2, "/tmp/x.h5", "smoke", "crawl", 6, "quick", 10, "cmd", "scratch", 5)
+    c = job.config()
+    assert (c.ls, c.dof, c.seed, c.episodes, c.physics.step_function) == ("scratch", 5, 2, 6,
+                                                                          "quick")
+
+
+def test_moving_mean_and_episodes_to_threshold() -> None:
+    rng = np.random.default_rng(1)
+    x = rng.normal(size=50)
+    m = moving_mean(x, 20)
+    for e in (0, 7, 19, 20, 49):
+        assert m[e] == pytest.approx(x[max(0, e - 19): e + 1].mean())
+    ramp = np.arange(100.0)  # the 20-episode mean at episode k (1-based) is k - 10.5
+    assert episodes_to(ramp, 30.0) == 41
+    assert episodes_to(ramp, 1000.0) is None
+    assert episodes_to(np.full(30, 5.0), 1.0) == 20  # the first full window
+    assert episodes_to(np.full(8, 5.0), 1.0) == 8  # a short run: one window of all of it
+
+
+def test_confidence_intervals() -> None:
+    values = np.array([1.0, 2.0, 4.0])
+    ci, how = mean_ci(values)
+    half = stats.t.ppf(0.975, 2) * values.std(ddof=1) / np.sqrt(3)
+    assert ci == pytest.approx([values.mean() - half, values.mean() + half])
+    assert "Student's t over 3 seeds" == how
+    five = np.array([1.0, 2.0, 3.0, 4.0, 10.0])
+    ci5, how5 = mean_ci(five)
+    assert "bootstrap over 5 seeds" in how5
+    assert ci5[0] < five.mean() < ci5[1]
+    assert five.min() <= ci5[0] and ci5[1] <= five.max()
+    assert mean_ci(five) == (ci5, how5)  # a fixed bootstrap seed: the same interval
+    assert mean_ci(np.array([3.0]))[0] is None
+    lo, hi = bootstrap_ci(np.tile(five[:, None], (1, 3)))
+    assert lo.shape == (3,) and np.all(lo == lo[0]) and np.all(hi > lo)
+
+
+def test_iqm() -> None:
+    assert iqm(np.array([0.0, 1.0, 2.0, 3.0, 100.0, -100.0, 1.5, 2.5])) == pytest.approx(
+        np.mean([1.0, 1.5, 2.0, 2.5]))
+
+
+def test_summarise() -> None:
+    rng = np.random.default_rng(0)
+    fast = Curves("fusion", (0, 1, 2), np.linspace(0, 10, 300) + rng.normal(0, 0.1, (3, 300)))
+    slow = Curves("scratch:3", (0, 1, 2), np.linspace(0, 4, 300) + rng.normal(0, 0.1, (3, 300)))
+    s = summarise([fast, slow], {"task": "crawl", "physics": {"step_function": "quick"}},
+                  final=100)
+    a = s["agents"]
+    assert a["fusion"]["final_R_mean"] == pytest.approx(fast.R[:, -100:].mean())
+    assert s["threshold"] == pytest.approx(0.5 * a["fusion"]["final_R_mean"])
+    assert a["fusion"]["episodes_to_threshold"] < 300
+    assert a["scratch:3"]["episodes_to_threshold"] is None  # 4 < half of ~8.3
+    assert (s["seeds"], s["episodes"], s["step_function"]) == ([0, 1, 2], 300, "quick")
+    for entry in a.values():
+        assert set(entry) >= {"final_R_mean", "final_R_ci95", "iqm", "episodes_to_threshold"}
+
+
+def _fake_run(path: Path, seed: int, R: np.ndarray, step_function: str = "quick",
+              ls: str = "scratch", episodes: int | None = None) -> Path:
+    config = {"task": "crawl", "ls": ls, "dof": 3, "seed": seed, "preset": "smoke",
+              "episodes": len(R) if episodes is None else episodes,
+              "physics": {"step_function": step_function}}
+    with Recorder.create(path, config) as rec:
+        for e, r in enumerate(R):
+            rec.append("episodes", {"episode": e, "task": "crawl", "R": r})
+    return path
+
+
+def test_mixed_and_unfinished_runs_are_refused(tmp_path: Path) -> None:
+    a = _fake_run(tmp_path / "a.h5", 0, np.ones(5))
+    b = _fake_run(tmp_path / "b.h5", 1, np.ones(5), ls="fusion")
+    curves, shared = load_curves({"scratch:3": [a], "fusion": [b]})  # agents and seeds differ
+    assert shared["physics"] == {"step_function": "quick"}
+    c = _fake_run(tmp_path / "c.h5", 2, np.ones(5), step_function="step")
+    with pytest.raises(CompareError, match=r"mixed runs: .*c\.h5 .* physics.step_function"):
+        load_curves({"scratch:3": [a, c]})
+    d = _fake_run(tmp_path / "d.h5", 3, np.ones(5), episodes=9)
+    with pytest.raises(CompareError, match="mixed runs"):  # another budget
+        load_curves({"scratch:3": [a, d]})
+    with pytest.raises(CompareError, match="5 of 9 episodes done"):
+        load_curves({"scratch:3": [d]})
+    with pytest.raises(CompareError, match="no such run file"):
+        load_curves({"scratch:3": [tmp_path / "missing.h5"]})
+
+
+def test_cli_bad_input_is_one_line() -> None:
+    runner = CliRunner()
+    for args, message in [
+        (["maze", "--out", "x"], "compare runs one stage"),
+        (["crawl", "--agents", "fusion,sarsa", "--out", "x"], "'sarsa' is not an agent"),
+        (["crawl", "--seeds", "3-1", "--out", "x"], "is empty"),
+        (["crawl", "--episodes", "0", "--out", "x"], "--episodes 0 must be at least 1"),
+    ]:
+        res = runner.invoke(cli, ["compare", *args])
+        assert res.exit_code == 2, res.output
+        assert message in res.output and len(res.output.strip().splitlines()) == 1
+
+
+@pytest.mark.integration
+def test_smoke_comparison_end_to_end(tmp_path: Path) -> None:
+    """The done-when command: real runs through the pool, the figure, the tables; a rerun
+    skips the finished runs and writes the same table."""
+    out = tmp_path / "D"
+    args = ["compare", "crawl", "--preset", "smoke", "--agents", "fusion,scratch:3",
+            "--seeds", "0-1", "--out", str(out)]
+    res = CliRunner().invoke(cli, args)
+    assert res.exit_code == 0, res.output
+    for name in ("compare.png", "compare.pdf", "compare.md", "compare.json"):
+        assert (out / name).stat().st_size > 0
+    table = json.loads((out / "compare.json").read_text())
+    assert set(table) >= {"agents", "seeds", "episodes", "step_function"}
+    assert table["seeds"] == [0, 1] and table["episodes"] == 8
+    assert table["step_function"] == "step"
+    assert set(table["agents"]) == {"fusion", "scratch:3"}
+    for name, tag in (("fusion", "fusion"), ("scratch:3", "scratch-3dof")):
+        per_seed = [read_table(out / f"crawl-{tag}-s{s}.h5")["R"].mean() for s in (0, 1)]
+        entry = table["agents"][name]
+        assert entry["final_R_mean"] == pytest.approx(np.mean(per_seed))
+        lo, hi = entry["final_R_ci95"]
+        assert lo <= entry["final_R_mean"] <= hi
+        assert "episodes_to_threshold" in entry and "iqm" in entry
+    assert "| fusion |" in (out / "compare.md").read_text()
+    again = CliRunner().invoke(cli, args)
+    assert again.exit_code == 0, again.output
+    assert "4 finished, 0 to run" in again.output
+    assert json.loads((out / "compare.json").read_text()) == table
