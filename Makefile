@@ -43,8 +43,10 @@ $(STAMP): $(REQUIREMENTS) pyproject.toml | system
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# ruff on everything, then mypy on robot/, tasks/ and lsf/ (its settings: pyproject.toml)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
+	$(PY) -m mypy
 
 # The main job: the whole HumanoidMaze sequence (4000 episodes, ~13+ CPU-hours with dWorldStep).
 # Resumes where a previous `make run` stopped.

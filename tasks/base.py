@@ -99,6 +99,11 @@ class Task:
         self._acc[0] = 0.0
         return r
 
+    def goal_reward(self, sim: Simulator) -> float:
+        """The reward of a finished high-level action (a task with subtasks: the maze); adds it
+        to ``sum_r``."""
+        raise NotImplementedError(f"task {self.name} has no high-level actions")
+
     def done(self, sim: Simulator) -> tuple[bool, bool]:
         """(episode over, terminal goal reached) at an action boundary [P §4.1]."""
         over = (sim.time - self.t_start > self.config.max_time
