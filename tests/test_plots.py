@@ -13,7 +13,7 @@ import pytest
 from click.testing import CliRunner
 from matplotlib.collections import PolyCollection
 
-from experiments import plots
+from experiments import plots, runsets
 from experiments.record import Recorder, RecordError, read_poses
 from lsf_cli.main import cli
 from robot.model import HUMANOID, Link
@@ -53,8 +53,10 @@ def _poses(n: int) -> np.ndarray:
     return frames
 
 
-def make_run(path: Path, seed: int, n: int, poses: bool = False) -> Path:
-    config = {"episodes": CONFIGURED, "seed": seed, "physics": {"step_function": "quick"}}
+def make_run(path: Path, seed: int, n: int, poses: bool = False,
+             extra: dict | None = None) -> Path:
+    config = {"episodes": CONFIGURED, "seed": seed, "physics": {"step_function": "quick"},
+              "preset": "smoke", "task": "maze", **(extra or {})}
     rng = np.random.default_rng(seed)
     with Recorder.create(path, config, command=f"lsf run maze-sequence --seed {seed}") as rec:
         for mid, (task, ls, source) in MODULES.items():
@@ -114,11 +116,11 @@ def test_add_poses_rejects_a_bad_shape(tmp_path: Path) -> None:
 def test_fig4_one_line_per_run_and_a_circle_per_scratch_episode(loaded: list[plots.Run]) -> None:
     fig = plots.make_fig4(loaded)
     lines = _by_gid(fig, "return:")
-    assert [ln.get_label() for ln in lines] == ["ex0", "ex1", "ex2"]
+    assert [ln.get_label() for ln in lines] == ["seed 0", "seed 1", "seed 2"]  # by seed
     for i, run in enumerate(loaded):
-        (line,) = _by_gid(fig, f"return:ex{i}")
+        (line,) = _by_gid(fig, f"return:seed {i}")
         np.testing.assert_array_equal(line.get_ydata(), run.episodes["return"])
-        (circles,) = _by_gid(fig, f"scratch:ex{i}")
+        (circles,) = _by_gid(fig, f"scratch:seed {i}")
         n_scratch = int(np.count_nonzero(run.episodes["ls"] == b"scratch"))
         assert 0 < n_scratch < len(run.episodes)
         assert len(circles.get_xdata()) == n_scratch
@@ -305,3 +307,114 @@ def test_bad_input_exits_2_with_one_line(kind: str, command: str, runs: list[Pat
     assert len(errors) == 1 and str(path) in errors[0] and message in errors[0]
     assert "Traceback" not in res.output
     assert not (tmp_path / "f").exists()  # nothing written before every file is checked
+
+
+# ----------------------------------------------------------------------------- what they say
+def test_every_figure_names_preset_step_function_runs_and_seeds(
+        loaded: list[plots.Run], runs: list[Path], tmp_path: Path) -> None:
+    note = "preset smoke, QuickStep, 3 runs (seeds 0-2)"
+    for fig in (plots.make_fig4(loaded), plots.make_fig6(loaded)):
+        assert fig.axes[0].get_title().endswith(note)
+    assert plots.make_fig5(loaded[1]).axes[0].get_title().endswith(
+        "(seed 1)\npreset smoke, QuickStep, 1 run (seed 1)")
+    assert runsets.seeds_text([0, 1, 2, 3, 7, 9, 10]) == "0-3, 7, 9, 10"
+
+
+def test_fig5_and_fig4_legends_are_outside_the_axes(loaded: list[plots.Run]) -> None:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    for fig in (plots.make_fig5(loaded[0]), plots.make_fig4(loaded)):
+        FigureCanvasAgg(fig).draw()
+        assert all(ax.get_legend() is None for ax in fig.axes)
+        (legend,) = fig.legends
+        box = legend.get_window_extent()
+        for ax in fig.axes:
+            assert not box.overlaps(ax.get_window_extent())  # clear of the data
+
+
+def test_fig6_band_is_a_bootstrap_ci_across_the_runs(loaded: list[plots.Run]) -> None:
+    fig = plots.make_fig6(loaded)
+    (band,) = _by_gid(fig, "band")
+    assert "95 % bootstrap CI" in band.get_label()
+    _, returns = plots.return_matrix(loaded)
+    lo, hi = plots.bootstrap_band(returns)
+    lo2, hi2 = plots.bootstrap_band(returns)
+    np.testing.assert_array_equal(lo, lo2)  # seeded: the same figure every time
+    mean = np.nanmean(returns, axis=0)
+    short = LENGTHS[1]
+    assert np.all(lo <= mean + 1e-12) and np.all(mean <= hi + 1e-12)
+    assert np.all(lo[:short] < hi[:short])  # three runs: a real spread
+    # where only two runs have the episode, the band spans the two possible means' range
+    assert np.all(hi[short:] <= np.nanmax(returns[:, short:], axis=0) + 1e-12)
+    one = plots.bootstrap_band(returns[:1])
+    assert np.isnan(one[0]).all()  # one run: no band
+    assert not _by_gid(plots.make_fig6(loaded[:1]), "band")
+
+
+def test_fig7_draws_start_and_goal_and_counts_episodes_from_one(
+        loaded: list[plots.Run]) -> None:
+    poses = plots.load_poses(loaded[2])
+    fig = plots.make_fig7(poses, goal=(0.5, 0.5, 0.2), task="maze", caption="preset smoke")
+    (start,) = _by_gid(fig, "start")
+    np.testing.assert_allclose([start.get_xdata()[0], start.get_ydata()[0]],
+                               poses.frames[0, 0, :2])
+    (goal,) = _by_gid(fig, "goal")
+    assert goal.get_center() == (0.5, 0.5) and goal.get_radius() == 0.2
+    title = fig.axes[0].get_title()
+    assert title.startswith(f"Fig. 7  Snapshots of episode {poses.episode + 1} (maze")
+    assert title.endswith("preset smoke")
+    assert not _by_gid(plots.make_fig7(poses), "goal")  # no goal: not a maze episode
+
+
+def _variant(tmp_path: Path, name: str, **extra) -> Path:
+    return make_run(tmp_path / f"{name}.h5", 7, 10, extra=extra)
+
+
+@pytest.mark.parametrize("extra, difference, mix", [
+    ({"physics": {"step_function": "step"}}, "step function (quick vs step)",
+     "step function quick, step"),
+    ({"preset": "paper"}, "preset (smoke vs paper)", "preset paper, smoke"),
+    ({"task": "crawl"}, "task (maze vs crawl)", "task crawl, maze"),
+])
+def test_plot_refuses_to_mix_runs(extra: dict, difference: str, mix: str, runs: list[Path],
+                                  tmp_path: Path) -> None:
+    other = _variant(tmp_path, "other", **extra)
+    res = CliRunner().invoke(cli, ["plot", str(runs[0]), str(other), "--out",
+                                   str(tmp_path / "f")])
+    assert res.exit_code == 2, res.output
+    (line,) = [ln for ln in res.output.splitlines() if ln.strip()]
+    assert line.startswith(f"Error: {runs[0]} and {other} differ in {difference}")
+    assert "--allow-mixed" in line and not (tmp_path / "f").exists()
+    with pytest.raises(plots.MixedRuns, match="differ in"):
+        plots.check_comparable([runs[0], other])  # the same check for `lsf compare`
+    assert plots.check_comparable([runs[0], other], allow_mixed=True) == [mix]
+
+
+def test_plot_refuses_one_run_twice(runs: list[Path], tmp_path: Path) -> None:
+    copy = tmp_path / "copy.h5"
+    copy.write_bytes(runs[0].read_bytes())
+    for twice, what in (([runs[0], runs[0]], "the same file"),
+                        ([runs[0], copy], "files of the same run (seed 0)")):
+        res = CliRunner().invoke(cli, ["plot", *map(str, twice), "--out", str(tmp_path / "f")])
+        assert res.exit_code == 2, res.output
+        assert f"{twice[0]} and {twice[1]} are {what}" in res.output
+    assert plots.check_comparable(runs) == []
+
+
+def test_allow_mixed_writes_the_mix_into_every_title(runs: list[Path], tmp_path: Path) -> None:
+    other = _variant(tmp_path, "other", physics={"step_function": "step"})
+    out = tmp_path / "f"
+    res = CliRunner().invoke(cli, ["plot", str(runs[2]), str(other), str(runs[2]),
+                                   "--allow-mixed", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    said: list[str] = []
+    mix = plots.check_comparable([runs[2], other, runs[2]], allow_mixed=True)
+    assert mix == ["step function quick, step", "duplicate runs"]
+    figs = {"4": plots.make_fig4, "6": plots.make_fig6}
+    loaded = [plots.load_run(p) for p in (runs[2], other)]
+    for make in figs.values():
+        note = runsets.caption(plots.run_ids(loaded), mix)
+        assert note.startswith("MIXED: step function quick, step; duplicate runs | ")
+        assert make(loaded, note=note).axes[0].get_title().endswith(note)
+    for name in ("fig4", "fig5", "fig6", "fig7"):
+        assert (out / f"{name}.png").exists(), said
