@@ -89,18 +89,25 @@ def _load(path: Path) -> Run:
 @click.option("--fig", "figs", multiple=True, type=click.Choice(FIGURES),
               help="A figure to make (repeatable); default: every figure the files support.")
 @click.option("--gif", is_flag=True, help="Also animate Fig. 7's poses (needs pillow).")
-def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool) -> None:
+@click.option("--allow-mixed", is_flag=True,
+              help="Draw runs of other step functions, presets or tasks (or one run twice) "
+                   "together; every title then says MIXED and how.")
+def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool,
+         allow_mixed: bool) -> None:
     """Draw the paper's figures 4-7 (PNG and PDF) from run files.
 
     Fig 4: learning curves of the first five runs; Fig 5: the first run's learning curve and
     module transitions; Fig 6: the mean return over the runs; Fig 7: snapshots of the last
-    recorded poses (if any run recorded poses)."""
-    from experiments.plots import plot_runs
+    recorded poses (if any run recorded poses). Every title names the preset, the step
+    function and the runs' seeds. Runs of different step functions, presets or tasks, and one
+    run given twice, are refused (one line naming the two files) unless --allow-mixed."""
+    from experiments.plots import MixedRuns, plot_runs
     from experiments.record import RecordError
 
     try:
-        written = plot_runs(runs, out, figs or FIGURES, gif=gif, echo=click.echo)
-    except RecordError as e:
+        written = plot_runs(runs, out, figs or FIGURES, gif=gif, echo=click.echo,
+                            allow_mixed=allow_mixed)
+    except (RecordError, MixedRuns) as e:
         raise UsageError(str(e)) from None
     except OSError as e:
         raise UsageError(f"{out}: cannot write the figures ({e.strerror or e})") from None
