@@ -1,11 +1,13 @@
 """NGnet features and d_k (docs/algorithms.md §1), our BF-set generators and default sets.
 
-The default sets are compared with SkyAI's files in /work/shared/reference/skyai-ngnet/ (GPL
-data, read at test time only; those tests skip when the folder is absent).
+The default sets are compared with SkyAI's files (GPL data, read at test time only, never in
+the repository): the folder ``$LSF_SKYAI_NGNET`` if set, else ``../shared/reference/skyai-ngnet``
+beside the checkout. Those tests skip, naming where they looked, when it is absent.
 """
 
 from __future__ import annotations
 
+import os
 from functools import cache
 from pathlib import Path
 
@@ -21,7 +23,9 @@ from lsf.learners.bfsets import bubble, default_bfset, grid, pack_bubbles
 from lsf.learners.ngnet import NGnet
 from robot.dof import dof_config
 
-SKYAI_DIR = Path("/work/shared/reference/skyai-ngnet")
+CHECKOUT = Path(__file__).resolve().parents[1]
+SKYAI_DIR = Path(os.environ.get("LSF_SKYAI_NGNET")
+                 or CHECKOUT.parent / "shared" / "reference" / "skyai-ngnet")
 SKYAI_FILES = {
     3: "ngnet_bq3dof60.dat",
     4: "ngnet_4asym_g4.dat",
@@ -34,7 +38,8 @@ SKYAI_NEAREST = {3: 1.11, 4: 1.57, 5: 1.69, 6: 1.59, 7: 1.71}
 DEFAULT_DOFS = tuple(SKYAI_FILES)
 
 needs_skyai = pytest.mark.skipif(
-    not SKYAI_DIR.is_dir(), reason=f"SkyAI reference BF files not found in {SKYAI_DIR}"
+    not SKYAI_DIR.is_dir(),
+    reason=f"SkyAI reference BF files not found in {SKYAI_DIR} (LSF_SKYAI_NGNET names the folder)",
 )
 
 

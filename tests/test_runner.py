@@ -402,6 +402,19 @@ def test_bad_input_from_the_real_command(tmp_path: Path) -> None:
     assert not list(tmp_path.iterdir())
 
 
+def _skip_unless_nobody_can_run_lsf(env: dict[str, str], kw: dict[str, object]) -> None:
+    """Skip, saying why, when user nobody cannot run this checkout's lsf (a clone inside a
+    directory only its owner may enter, e.g. under ``mktemp -d`` or /root)."""
+    why = f"user nobody cannot run {LSF}: the checkout is not reachable for other users"
+    try:
+        res = subprocess.run([LSF, "--help"], capture_output=True, text=True, env=env,
+                             timeout=60, check=False, **kw)
+    except PermissionError as e:
+        pytest.skip(f"{why} ({e.strerror})")
+    if res.returncode != 0:
+        pytest.skip(f"{why} ({' '.join(res.stderr.split()[-8:])})")
+
+
 def test_unwritable_places_are_refused_before_any_work(tmp_path: Path) -> None:
     blocker = tmp_path / "a-file"
     blocker.write_text("not a directory")
@@ -420,6 +433,7 @@ def test_unwritable_places_are_refused_before_any_work(tmp_path: Path) -> None:
         env = {**ENV, "HOME": str(ro), "MPLCONFIGDIR": str(mpl)}
         if os.geteuid() == 0:
             kw = {"user": 65534, "group": 65534, "extra_groups": []}
+            _skip_unless_nobody_can_run_lsf(env, kw)
         t0 = time.perf_counter()
         res = subprocess.run([LSF, "run", "crawl", "--preset", "smoke", "--out",
                               str(ro / "x.h5")], capture_output=True, text=True, env=env,
