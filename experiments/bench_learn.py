@@ -62,8 +62,20 @@ def summarize(run_path: Path, window: int = 50) -> dict[str, Any]:
         "modules": int(len(modules)),
         "machine": {"node": platform.node(), "python": platform.python_version()},
         "summarized": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "warnings": window_warnings(n, window),
     }
     return out
+
+
+def window_warnings(n: int, window: int) -> list[str]:
+    """A warning when the first and last ``window`` episodes of ``n`` overlap (a short run):
+    their means then share episodes, and first → last understates the change."""
+    if n >= 2 * window:
+        return []
+    shared = min(n, 2 * window - n)
+    fix = f"; give --window {n // 2} or less" if n >= 2 else ""
+    return [f"only {n} episodes: the first and last {window}-episode windows overlap "
+            f"({shared} episodes in both){fix}"]
 
 
 def plot_curve(run_path: Path, out_png: Path, title: str | None = None, smooth: int = 10) -> Path:

@@ -124,6 +124,8 @@ def bench_learn(run_file: Path, window: int, out: Path | None) -> None:
         summary = summarize(run_file, window)
     except RecordError as e:
         raise BenchCliError(str(e)) from None
+    for warning in summary["warnings"]:
+        click.echo(f"warning: {warning}", err=True)
     if out is not None:
         summary["curve_png"] = str(out.with_suffix(".png"))
         _write_json(out, summary)

@@ -56,7 +56,7 @@ def _poses(n: int) -> np.ndarray:
 def make_run(path: Path, seed: int, n: int, poses: bool = False,
              extra: dict | None = None) -> Path:
     config = {"episodes": CONFIGURED, "seed": seed, "physics": {"step_function": "quick"},
-              "preset": "smoke", "task": "maze", **(extra or {})}
+              "preset": "smoke", "task": "maze", "ls": "fusion", **(extra or {})}
     rng = np.random.default_rng(seed)
     with Recorder.create(path, config, command=f"lsf run maze-sequence --seed {seed}") as rec:
         for mid, (task, ls, source) in MODULES.items():
@@ -418,3 +418,13 @@ def test_allow_mixed_writes_the_mix_into_every_title(runs: list[Path], tmp_path:
         assert make(loaded, note=note).axes[0].get_title().endswith(note)
     for name in ("fig4", "fig5", "fig6", "fig7"):
         assert (out / f"{name}.png").exists(), said
+
+
+def test_bench_learn_warns_when_first_and_last_windows_overlap(runs: list[Path]) -> None:
+    res = CliRunner().invoke(cli, ["bench", "learn", str(runs[1]), "--window", "30"])
+    assert res.exit_code == 0, res.output
+    warning = (f"warning: only {LENGTHS[1]} episodes: the first and last 30-episode windows "
+               f"overlap (15 episodes in both); give --window {LENGTHS[1] // 2} or less")
+    assert warning in res.stderr
+    res = CliRunner().invoke(cli, ["bench", "learn", str(runs[1]), "--window", "20"])
+    assert res.exit_code == 0 and "warning" not in res.stderr
