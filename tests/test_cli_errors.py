@@ -71,3 +71,11 @@ def test_a_group_without_its_command_still_shows_its_help() -> None:
     res = CliRunner().invoke(cli, ["robot"], prog_name="lsf")
     assert "Usage: lsf robot" in res.output and "info" in res.output
     assert "Error" not in res.output
+
+
+def test_run_help_and_readme_give_the_same_default_output_name() -> None:
+    res = CliRunner().invoke(cli, ["run", "--help"], prog_name="lsf")
+    help_text = " ".join(res.output.split())
+    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    for name in ("runs/TASK-fusion-sSEED.h5", "runs/TASK-scratch-DOFdof-sSEED.h5"):
+        assert name in help_text.replace("- ", "-") and f"`{name}`" in readme
