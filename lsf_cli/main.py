@@ -97,7 +97,8 @@ cli.add_command(bench)
               help="Episodes to run (the preset's default; with --resume, the run's own).")
 @click.option("--seed", type=int, default=0, show_default=True, help="Random seed (>= 0).")
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
-              help="Run file (HDF5); default runs/TASK-LS-DOF-sSEED.h5.")
+              help="Run file (HDF5); default runs/TASK-fusion-sSEED.h5, with --ls scratch "
+                   "runs/TASK-scratch-DOFdof-sSEED.h5.")
 @click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="paper",
               show_default=True)
 @click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
