@@ -111,14 +111,6 @@ def plot_curve(run_path: Path, out_png: Path, title: str | None = None, smooth: 
     return out_png
 
 
-def write_summary(run_path: Path, out_json: Path, window: int = 50) -> dict[str, Any]:
-    summary = summarize(run_path, window)
-    out_json = Path(out_json)
-    out_json.parent.mkdir(parents=True, exist_ok=True)
-    out_json.write_text(json.dumps(summary, indent=2) + "\n")
-    return summary
-
-
 def compare_fusion(fusion_path: Path, baseline_path: Path, window: int = 100) -> dict[str, Any]:
     """The fusion benchmark's figures: the fusion run against the best single-LS baseline."""
     fus = summarize(fusion_path, window)

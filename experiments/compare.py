@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 from experiments.config import PRESETS, PhysicsConfig, RunConfig, preset
 from experiments.jobs import Job, JobResult, RunStopped, WorkerError, check_same_run, is_finished
 from experiments.record import RecordError, read_config, read_table
-from robot.dof import DOF_NAMES
+from robot.dof import DOF_CONFIGS
 
 Echo = Callable[[str], None]
 
@@ -81,7 +81,7 @@ def parse_agents(text: str) -> list[Agent]:
         ls, _, dof = part.partition(":")
         if ls == "fusion" and not dof:
             agents.append(Agent("fusion"))
-        elif ls == "scratch" and dof.isdigit() and int(dof) in DOF_NAMES and int(dof) != 16:
+        elif ls == "scratch" and dof.isdigit() and int(dof) in DOF_CONFIGS and int(dof) != 16:
             agents.append(Agent("scratch", int(dof)))
         else:
             raise CompareError(f"--agents {text!r}: {part!r} is not an agent; give fusion or "

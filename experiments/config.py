@@ -13,7 +13,7 @@ from typing import Any
 
 from lsf.config import FusionConfig, LearnerConfig
 from lsf.learners.dyna import DynaConfig
-from robot.dof import DOF_NAMES
+from robot.dof import DOF_CONFIGS
 from robot.sim import SimConfig
 from tasks.base import TaskConfig
 from tasks.maze import MazeConfig
@@ -70,9 +70,9 @@ class RunConfig:
             raise ValueError("the maze needs LS fusion (hierarchy and planning): drop --ls")
         if sum(n for _, n in self.stages) != self.episodes:
             raise ValueError(f"episodes={self.episodes} differs from the stages' total")
-        if self.dof not in DOF_NAMES:
+        if self.dof not in DOF_CONFIGS:
             # 16-DoF has no default BF set, so no LS-scratch agent (the paper's footnote 2)
-            known = ", ".join(str(d) for d in DOF_NAMES if d != 16)
+            known = ", ".join(str(d) for d in DOF_CONFIGS if d != 16)
             raise ValueError(f"unknown DoF configuration {self.dof!r}; use one of: {known}")
         if not isinstance(self.seed, int) or self.seed < 0:
             raise ValueError(f"seed={self.seed!r} must be a non-negative integer")

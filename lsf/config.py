@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from robot.dof import DOF_NAMES
+from robot.dof import DOF_CONFIGS
 
 
 @dataclass(frozen=True)
@@ -70,5 +70,5 @@ class FusionConfig:
         if not 0 < self.f_accel < 1:
             raise ValueError(f"f_accel={self.f_accel!r} must be in (0, 1)")
         for d in self.dof_configs:
-            if d not in DOF_NAMES:
+            if d not in DOF_CONFIGS:
                 raise ValueError(f"unknown DoF configuration {d!r} in dof_configs")

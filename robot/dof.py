@@ -48,7 +48,8 @@ STATE_JOINTS: dict[int, tuple[int, ...]] = {
     16: tuple(range(1, 17)),
 }
 
-DOF_NAMES = tuple(COUPLINGS)
+#: The DoF configurations, by their number of DoF d (3, 4, 5, 6, 7, 16; Fig. 3).
+DOF_CONFIGS = tuple(COUPLINGS)
 
 #: Freeing directions (docs/algorithms.md A7): the exact inclusions among the configurations.
 FREEING_DIRECTIONS: tuple[tuple[int, int], ...] = ((3, 5), (5, 6), (5, 7), (6, 7), (4, 16), (7, 16))
@@ -135,13 +136,13 @@ def _c_x(d: int) -> np.ndarray:
 def dof_config(d: int) -> DofConfig:
     """The configuration with d commanded DoF (3, 4, 5, 6, 7 or 16)."""
     if d not in COUPLINGS:
-        known = ", ".join(map(str, DOF_NAMES))
+        known = ", ".join(map(str, DOF_CONFIGS))
         raise ValueError(f"unknown DoF configuration {d!r}; use one of: {known}")
     return DofConfig(d=d, C_U=_c_u(d))
 
 
 def all_configs() -> list[DofConfig]:
-    return [dof_config(d) for d in DOF_NAMES]
+    return [dof_config(d) for d in DOF_CONFIGS]
 
 
 @cache

@@ -39,7 +39,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from robot.dof import DOF_NAMES, dof_config
+from robot.dof import DOF_CONFIGS, dof_config
 from robot.model import BASE, HEAD
 from robot.sim import STEP_FUNCTIONS, SimConfig, SimulationDiverged, Simulator
 from tasks import PRIMITIVE_TASKS, TaskConfig, make_task
@@ -75,8 +75,8 @@ class HumanoidTaskEnv(gym.Env[np.ndarray, np.ndarray]):
     ) -> None:
         if task not in PRIMITIVE_TASKS:
             raise ValueError(f"task={task!r} is unknown; use one of: {', '.join(PRIMITIVE_TASKS)}")
-        if dof not in DOF_NAMES:
-            known = ", ".join(map(str, DOF_NAMES))
+        if dof not in DOF_CONFIGS:
+            known = ", ".join(map(str, DOF_CONFIGS))
             raise ValueError(f"dof={dof!r} is not a DoF configuration; use one of: {known}")
         if step_function not in STEP_FUNCTIONS:
             raise ValueError(f"step_function={step_function!r} is unknown; use 'step' or 'quick'")
