@@ -2,7 +2,8 @@
 
 Rules, as docs/algorithms.md states them:
 
-- a ``*.md`` path named in a ``.py`` file is relative to the checkout's root and must exist
+- a cited ``*.md`` path (one under ``docs/``, a docs file's name, the README or a reference
+  text's name) in a ``.py`` file is relative to the checkout's root and must exist
   (``docs/algorithms.md``, ``README.md``); a path outside the checkout never resolves;
 - ``<doc>.md §N`` needs a numbered heading ``N`` in that document; ``paper §N`` / ``[P §N]`` /
   ``P §N`` needs a row of the paper-section table of docs/algorithms.md; a bare ``§N`` refers to
@@ -43,6 +44,18 @@ EQ = re.compile(r"\beqs?\.\s*(\d+)(?:\s*[–-]\s*(\d+))?")
 URL = re.compile(r"\w+://\S+")
 LINK = re.compile(r"!?\[[^\]]*\]\(([^)\s]+)\)")
 HEADING = re.compile(r"^#+\s+(.*)$", re.MULTILINE)
+
+
+#: File names that make a ``*.md`` token a citation (other .md names, e.g. a generated
+#: report ``compare.md``, are outputs, not references): the docs, the README, and the
+#: reference texts the project was written from (which are not in the checkout).
+CITED_NAMES = {"README.md", "design.md", "style.md", "paper-ls-fusion.md"}
+
+
+def is_citation(token: str) -> bool:
+    name = token.rsplit("/", 1)[-1]
+    return (token.startswith("docs/") or name in CITED_NAMES
+            or name in {p.name for p in DOCS.glob("*.md")})
 
 
 def python_files() -> list[Path]:
@@ -128,13 +141,16 @@ def citations(path: Path) -> Iterator[Citation]:
     home: str | None = str(path) if path.suffix == ".md" else None
     for m in TOKEN.finditer(text):  # a bare § refers to the first docs/*.md the file names
         p = _resolve(m.group("doc"), path) if m.lastgroup == "doc" else None
+        p = p if p is not None and is_citation(m.group("doc")) else None
         if home is None and p is not None and p.parent == DOCS and p.exists():
             home = str(p)
     context: str | None = None  # the document or "paper" the running citation list refers to
     for m in TOKEN.finditer(text):
         kind = m.lastgroup
         line = line_of(m.start())
-        if kind == "doc":
+        if kind == "doc" and not is_citation(m.group("doc")):
+            context = None
+        elif kind == "doc":
             token = m.group("doc")
             p = _resolve(token, path)
             yield Citation(path, line, "path", token, "" if p is None else str(p))
@@ -265,6 +281,7 @@ def test_tests_the_docs_name_exist(name: str) -> None:
         ('"""(algorithms.md §5)"""', True),  # not a path from the root
         ('"""(/work/shared/reference/humanoid-model.md)"""', True),  # outside the checkout
         ('"""(design.md §4)"""', True),
+        ('"""writes OUT/compare.md (docs/maze.md §2)"""', False),  # an output, not a citation
         ('"""(docs/algorithms.md §42)"""', True),
         ('"""(docs/algorithms.md §6.9)"""', True),
         ('"""(§3 only)"""', True),  # a bare § in a file that names no document
