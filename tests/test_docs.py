@@ -272,6 +272,18 @@ def test_tests_the_docs_name_exist(name: str) -> None:
     assert named <= defined, f"docs/{name} quotes missing tests: {sorted(named - defined)}"
 
 
+def test_constants_the_docs_name_are_defined() -> None:
+    """A constant the docs quote (`FREEING_DIRECTIONS`, `MASS_SCALE`) is defined in the code."""
+    code = "\n".join(f.read_text(encoding="utf-8") for f in python_files()
+                     if f.parts[len(ROOT.parts)] != "tests")
+    missing = set()
+    for doc in doc_files():
+        for name in re.findall(r"`([A-Z][A-Z0-9_]{2,})`", doc.read_text(encoding="utf-8")):
+            if not re.search(rf"^\s*(?:\w+,\s*)*{name}\b(?:,\s*\w+)*\s*[:=]", code, re.M):
+                missing.add(f"docs/{doc.name}: {name}")
+    assert not missing, f"constants the docs name but the code does not define: {sorted(missing)}"
+
+
 # ------------------------------------------------------------------ the checker itself
 @pytest.mark.parametrize(
     ("text", "bad"),
