@@ -152,3 +152,46 @@ def bench_fusion(fusion_file: Path, baseline_file: Path, window: int, out: Path 
         summary["pngs"] = [str(p) for p in plot_fusion(fusion_file, baseline_file, out)]
         _write_json(out, summary)
     click.echo(json.dumps(summary, indent=2))
+
+
+def _write_or_fail(out: Path | None, results: dict) -> None:
+    if out is None:
+        return
+    try:
+        _write_json(out, results)
+    except OSError as e:
+        raise BenchCliError(f"cannot write {out}: {e.strerror}") from None
+    click.echo(f"results written to {out}", err=True)
+
+
+@bench.command("episode")
+@click.option("--episode", "names", multiple=True,
+              type=click.Choice(["crawl-scratch-3dof", "crawl-freed-16dof", "maze-planning"]),
+              help="Only this episode (repeatable); default: all three.")
+@click.option("--step-function", "step_functions", multiple=True,
+              type=click.Choice(["step", "quick"]), help="Only this step function (repeatable).")
+@click.option("--loop", "loops", multiple=True, type=click.Choice(["python", "c"]),
+              help="Only this physics loop (repeatable); default: both.")
+@click.option("--seed", type=int, default=0, show_default=True, help="The episodes' seed.")
+@click.option("--maze-seconds", type=float, default=20.0, show_default=True,
+              help="Simulated seconds of the maze episode (its time-out).")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the JSON here (bench/results/episode-profile.json).")
+def bench_episode(names: tuple[str, ...], step_functions: tuple[str, ...], loops: tuple[str, ...],
+                  seed: int, maze_seconds: float, as_json: bool, out: Path | None) -> None:
+    """Where one episode's time goes (world step, collision, PD, reward, learner, recording,
+    other; thread CPU time), for fixed-seed crawl and maze episodes, both step functions and
+    both physics loops."""
+    if seed < 0:
+        raise BenchCliError(f"--seed {seed} must be a non-negative integer")
+    if not 0 < maze_seconds <= 300:
+        raise BenchCliError(f"--maze-seconds {maze_seconds:g} must be in (0, 300]")
+    from experiments.bench_episode import EPISODES, LOOPS, STEP_FUNCTIONS, run_profile
+
+    results = run_profile(names or EPISODES, step_functions or STEP_FUNCTIONS, loops or LOOPS,
+                          seed=seed, maze_seconds=maze_seconds,
+                          progress=lambda line: click.echo(line, err=True))
+    _write_or_fail(out, results)
+    if as_json:
+        click.echo(json.dumps(results, indent=2))

@@ -29,7 +29,7 @@
 enum { R_NONE = 0, R_CR2 = 1, R_CR = 2, R_TN2 = 3 };
 /* Return codes of lsf_loop_run (robot.cloop). */
 enum { OK = 0, NOT_FINITE = 1, JOINT_RATE = 2, BASE_SPEED = 3 };
-/* Profile slots (seconds): collide, PD, world step, empty + log, reward. */
+/* Profile slots (this thread's CPU seconds): collide, PD, world step, empty + log, reward. */
 enum { T_COLLIDE = 0, T_PD = 1, T_STEP = 2, T_EMPTY = 3, T_REWARD = 4 };
 
 typedef struct {
@@ -50,6 +50,12 @@ typedef struct {
 static double now_s(void) {
     struct timespec t;
     clock_gettime(CLOCK_MONOTONIC, &t); /* time.perf_counter's clock */
+    return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+static double cpu_s(void) {
+    struct timespec t;
+    clock_gettime(CLOCK_THREAD_CPUTIME_ID, &t); /* time.thread_time's clock */
     return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
@@ -264,21 +270,24 @@ static double step_reward(const Loop *s, int kind, double k) {
 
 /* n_steps physics steps holding target[0..n_joints-1]. taus: the last PD torques (out);
  * touch_log: one floor-touch mask per step (out, n_steps); *acc: the reward sum (in/out, kind
- * R_NONE: untouched); *ode_s: seconds inside the world step (added); timers: NULL or 5
- * accumulated profile slots; diverged: (worst joint rate, base speed) when not OK. */
+ * R_NONE: untouched); *ode_s: wall seconds inside the world step (added); timers: NULL or 5
+ * profile slots of thread CPU seconds (added; robust on a shared host), all of them if
+ * all_phases, else only the world step's (two clock reads per step); diverged: (worst joint
+ * rate, base speed) when not OK. */
 int lsf_loop_run(Loop *s, const double *target, int n_steps, int reward_kind, double reward_k,
                  double *acc, double *taus, int64_t *touch_log, double *ode_s, double *timers,
-                 double *diverged) {
+                 int all_phases, double *diverged) {
+    double *all = all_phases ? timers : NULL;
     const double kp = s->kp, kd = s->kd, tau_max = s->tau_max, dt = s->dt;
-    double ode = 0.0, a = *acc, t0, t1;
+    double ode = 0.0, a = *acc, t0, t1, c0 = 0.0, c1;
     for (int step = 0; step < n_steps; step++) {
         s->mask = 0;
-        if (timers) t0 = now_s();
+        if (all) c0 = cpu_s();
         dSpaceCollide(s->space, s, near_callback);
-        if (timers) {
-            t1 = now_s();
-            timers[T_COLLIDE] += t1 - t0;
-            t0 = t1;
+        if (all) {
+            c1 = cpu_s();
+            timers[T_COLLIDE] += c1 - c0;
+            c0 = c1;
         }
         for (int i = 0; i < s->n_joints; i++) {
             dJointID h = s->joints[i];
@@ -290,7 +299,12 @@ int lsf_loop_run(Loop *s, const double *target, int n_steps, int reward_kind, do
             dJointAddHingeTorque(h, tau);
             taus[i] = tau;
         }
-        if (timers) timers[T_PD] += now_s() - t0;
+        if (all) {
+            c1 = cpu_s();
+            timers[T_PD] += c1 - c0;
+            c0 = c1;
+        } else if (timers)
+            c0 = cpu_s();
         t0 = now_s();
         if (s->quick)
             dWorldQuickStep(s->world, dt);
@@ -299,18 +313,19 @@ int lsf_loop_run(Loop *s, const double *target, int n_steps, int reward_kind, do
         t1 = now_s();
         ode += t1 - t0;
         if (timers) {
-            timers[T_STEP] += t1 - t0;
-            t0 = t1;
+            c1 = cpu_s();
+            timers[T_STEP] += c1 - c0;
+            c0 = c1;
         }
         dJointGroupEmpty(s->group);
         touch_log[step] = (int64_t)s->mask;
-        if (timers) {
-            t1 = now_s();
-            timers[T_EMPTY] += t1 - t0;
-            t0 = t1;
+        if (all) {
+            c1 = cpu_s();
+            timers[T_EMPTY] += c1 - c0;
+            c0 = c1;
         }
         if (reward_kind != R_NONE) a += step_reward(s, reward_kind, reward_k);
-        if (timers) timers[T_REWARD] += now_s() - t0;
+        if (all) timers[T_REWARD] += cpu_s() - c0;
     }
     *acc = a;
     *ode_s += ode;

@@ -30,7 +30,7 @@ CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared", "-std=c11", "-Wall")
 REWARD_KINDS = {"none": 0, "cr2": 1, "cr": 2, "tn2": 3}
 #: lsf_loop_run's return codes.
 OK, NOT_FINITE, JOINT_RATE, BASE_SPEED = 0, 1, 2, 3
-#: Profile slots filled by lsf_loop_run when given a timers array (seconds).
+#: Profile slots filled by lsf_loop_run when given a timers array (thread CPU seconds).
 PROFILE_SLOTS = ("collide", "pd", "world_step", "empty", "reward")
 #: CPython 3.10-3.11 and 3.12+ compute math.hypot differently; the C loop copies the running one.
 HYPOT_311 = int(sys.version_info < (3, 12))
@@ -42,7 +42,7 @@ _SIGNATURES = {
     "lsf_loop_contacts": (ctypes.c_long, [_P]),
     "lsf_loop_angles": (None, [_P, _P]),
     "lsf_loop_run": (ctypes.c_int, [_P, _P, ctypes.c_int, ctypes.c_int, ctypes.c_double,
-                                    _P, _P, _P, _P, _P, _P]),
+                                    _P, _P, _P, _P, _P, ctypes.c_int, _P]),
     "lsf_py_hypot": (ctypes.c_double, [ctypes.c_double, ctypes.c_double, ctypes.c_int]),
 }
 
@@ -64,8 +64,10 @@ def compile_command(output: Path = LIBRARY, source: Path = SOURCE) -> list[str]:
 
 
 def build(output: Path = LIBRARY, source: Path = SOURCE, force: bool = False) -> Path:
-    """Compile the library if missing or older than its source (atomically); return its path."""
-    if not force and output.exists() and output.stat().st_mtime >= source.stat().st_mtime:
+    """Compile the library if missing or older than its source or this loader (which holds
+    its signatures), atomically; return its path."""
+    newest = max(source.stat().st_mtime, Path(__file__).stat().st_mtime)
+    if not force and output.exists() and output.stat().st_mtime >= newest:
         return output
     if shutil.which("gcc") is None:
         raise CLoopError("gcc not found; install it (make system) to build robot/cloop.c")
@@ -131,16 +133,18 @@ class Loop:
 
     def run(self, target: Sequence[float] | np.ndarray, n_steps: int, kind: int, k: float,
             acc: float, touch: np.ndarray, offset: int,
-            timers: np.ndarray | None) -> tuple[int, float, float]:
-        """n_steps physics steps; masks written to touch[offset:offset + n_steps]. Returns
-        (code, the new reward sum, seconds inside the world step)."""
+            timers: np.ndarray | None, all_phases: bool = True) -> tuple[int, float, float]:
+        """n_steps physics steps; masks written to touch[offset:offset + n_steps]; ``timers``
+        (PROFILE_SLOTS) get every phase's CPU seconds, or only the world step's. Returns
+        (code, the new reward sum, wall seconds inside the world step)."""
         self.target[:] = target
         s = self.scalars
         s[0], s[1] = acc, 0.0
         t_addr, tau_addr, s_addr = self._addr
         timers_addr = None if timers is None else timers.ctypes.data
         code = self._run(self._ptr, t_addr, n_steps, kind, k, s_addr, tau_addr,
-                         touch.ctypes.data + 8 * offset, s_addr + 8, timers_addr, s_addr + 16)
+                         touch.ctypes.data + 8 * offset, s_addr + 8, timers_addr,
+                         int(all_phases), s_addr + 16)
         return code, float(s[0]), float(s[1])
 
     @property

@@ -245,8 +245,10 @@ class Simulator:
         self._cloop: cloop.Loop | None = None
         self._touch_buf = np.zeros(0, dtype=np.int64)
         self._touch_n = 0
-        #: None, or seconds per phase (robot.cloop.PROFILE_SLOTS) added by the compiled loop.
+        #: None, or CPU seconds per phase (robot.cloop.PROFILE_SLOTS) added by the compiled
+        #: loop: every phase, or only the world step's if not ``profile_all`` (benchmarks).
         self.profile: np.ndarray | None = None
+        self.profile_all = True
 
     # ---------------------------------------------------------------- building
     def _build(self, wall_boxes: tuple[tuple[float, ...], ...]) -> _World:
@@ -483,7 +485,8 @@ class Simulator:
             code, total, ode_s = loop.run(q_target, n_steps, kind,
                                           0.0 if reward is None else reward.k,
                                           0.0 if reward is None else reward.acc[0],
-                                          self._touch_buf, self._touch_n, self.profile)
+                                          self._touch_buf, self._touch_n, self.profile,
+                                          self.profile_all)
             if reward is not None:
                 reward.acc[0] = total
             self._touch_n += n_steps
@@ -491,7 +494,7 @@ class Simulator:
             code, ode_s = cloop.OK, 0.0
             for _ in range(n_steps):
                 code, _, dt_ode = loop.run(q_target, 1, 0, 0.0, 0.0, self._touch_buf,
-                                           self._touch_n, self.profile)
+                                           self._touch_n, self.profile, self.profile_all)
                 ode_s += dt_ode
                 self._touch_n += 1
                 on_step()

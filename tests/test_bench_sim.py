@@ -106,3 +106,26 @@ def test_cli_start_up_imports_no_plotting_signal_or_ray() -> None:
     from lsf_cli.results import FIGURES as CLI_FIGURES
 
     assert CLI_FIGURES == FIGURES
+
+
+def test_episode_profile_splits_the_time_and_both_loops_agree(tmp_path: Path) -> None:
+    from experiments import bench_episode as be
+
+    recs = {}
+    be.run_one("crawl-scratch-3dof", "step", "c", True, 0, 1.0, tmp_path, max_time=0.05)
+    for loop in be.LOOPS:
+        rec, res = be.run_one("crawl-scratch-3dof", "step", loop, True, 0, 1.0, tmp_path,
+                              max_time=0.3)
+        recs[loop] = (rec, res)
+        assert rec["loop"] == loop and set(rec["shares"]) == set(be.SHARES)
+        assert all(v >= 0 for v in rec["seconds"].values())
+        assert sum(rec["shares"].values()) == pytest.approx(1.0)
+        assert rec["shares"]["world_step"] > 0.3 and rec["physics_steps"] > 1000
+        assert 0 < rec["outside_world_step"] < 1
+    assert recs["python"][1] == recs["c"][1]  # the same episode, bit for bit
+
+
+def test_bench_episode_rejects_bad_arguments_in_one_line() -> None:
+    out = CliRunner().invoke(cli, ["bench", "episode", "--maze-seconds", "0"])
+    assert out.exit_code == 2
+    assert out.output.strip().count("\n") == 0 and "--maze-seconds" in out.output

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import time
 import warnings
 
 import numpy as np
@@ -136,10 +137,15 @@ def test_profile_slots_add_up_to_the_loop(lib: object) -> None:
     sim = Simulator(SimConfig(loop="c"))
     sim.reset("lying")
     sim.profile = np.zeros(len(cloop.PROFILE_SLOTS))
+    t0 = time.thread_time()
     sim.step_control(HUMANOID.pose("lying").q, 500)
-    assert np.all(sim.profile > 0)
-    assert sim.profile[cloop.PROFILE_SLOTS.index("world_step")] == pytest.approx(
-        sim.ode_seconds, rel=1e-9)
+    cpu = time.thread_time() - t0
+    assert np.all(sim.profile > 0) and sim.profile.sum() <= cpu
+    step = cloop.PROFILE_SLOTS.index("world_step")
+    assert sim.profile[step] > 0.5 * sim.profile.sum()  # dWorldStep dominates
+    sim.profile[:], sim.profile_all = 0.0, False  # the world step only
+    sim.step_control(HUMANOID.pose("lying").q, 100)
+    assert sim.profile[step] > 0 and np.count_nonzero(sim.profile) == 1
 
 
 def test_divergence_raises_the_same_error_on_both_loops(lib: object) -> None:
