@@ -40,7 +40,7 @@ SIDE_HALF_WIDTH = 0.35  # [m] of floor either side of the base in the side view
 SIDE_HEIGHT = (-0.03, 0.33)  # [m] z range of the side view (the robot is 0.328 m tall)
 TOP_MARGIN = 0.25  # [m] around the path in the top view
 MARK_EVERY = 0.1  # [m] between the floor marks of the side view
-GIF_COLORS = 32  # palette size of a GIF
+GIF_COLORS = 48  # palette size of a GIF
 #: Per link (robot.model order): torso and head dark, the left limbs light blue, the right ones
 #: orange, so that the two sides are told apart in both views.
 _COLOUR_OF_SIDE = {"L_": "#8fbde6", "R_": "#f2a65a"}
@@ -208,15 +208,17 @@ def render_frames(poses: PoseRecord, info: EpisodeInfo, fps: float = 10.0,
 
 
 def write_gif(images: Sequence[np.ndarray], out: Path, rate: float) -> None:
-    """A looping GIF of ``images`` at ``rate`` frames per second, on one palette (the first
-    image's, GIF_COLORS colours, no dithering): small files, identical colours in every frame."""
+    """A looping GIF of ``images`` at ``rate`` frames per second, on one palette of GIF_COLORS
+    colours taken from the first, middle and last images (no dithering): small files, the same
+    colours in every frame."""
     from PIL import Image
 
-    first = Image.fromarray(images[0]).quantize(GIF_COLORS, dither=Image.Dither.NONE)
-    rest = [Image.fromarray(im).quantize(palette=first, dither=Image.Dither.NONE)
-            for im in images[1:]]
-    first.save(out, save_all=True, append_images=rest, duration=round(1000.0 / rate), loop=0,
-               optimize=True)
+    sample = np.concatenate([images[0], images[len(images) // 2], images[-1]])
+    palette = Image.fromarray(sample).quantize(GIF_COLORS, dither=Image.Dither.NONE)
+    frames = [Image.fromarray(im).quantize(palette=palette, dither=Image.Dither.NONE)
+              for im in images]
+    frames[0].save(out, save_all=True, append_images=frames[1:],
+                   duration=round(1000.0 / rate), loop=0, optimize=True)
 
 
 def write_mp4(images: Sequence[np.ndarray], out: Path, rate: float) -> None:
