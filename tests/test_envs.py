@@ -186,6 +186,11 @@ def test_reset_is_deterministic_and_truncates_at_20_s() -> None:
         traj = [obs] + [env.step(a)[0] for _ in range(20)]
         runs.append(np.asarray(traj))
     np.testing.assert_array_equal(runs[0], runs[1])
+    faithful = HumanoidTaskEnv("turn-left", dof=4, step_function="step")
+    obs, _ = faithful.reset(seed=3)
+    other = np.asarray([obs] + [faithful.step(a)[0] for _ in range(20)])
+    np.testing.assert_array_equal(other[0], runs[0][0])  # the same start ...
+    assert not np.array_equal(other, runs[0])  # ... dWorldStep and QuickStep part ways
 
 
 def test_terminated_when_the_return_falls_below_minus_40() -> None:
