@@ -23,7 +23,7 @@ def bench() -> None:
 def _table(results: dict) -> list[str]:
     lines = [
         f"{'scenario':<10}{'step fn':<8}{'python µs':>10}{'C µs':>9}{'ratio':>7}"
-        f"{'CPU ratio':>10}{'contacts':>10}  identical"
+        f"{'CPU ratio':>10}{'Py loop µs':>11}{'ratio':>7}{'contacts':>10}  identical"
     ]
     for name, rec in results["scenarios"].items():
         for fn in ("step", "quick"):
@@ -31,9 +31,11 @@ def _table(results: dict) -> list[str]:
                 continue
             r = rec[fn]
             same = "yes" if r["identical"] else "NO"
+            loop = (f"{r['python_loop_us']:>11.1f}{r['python_loop_ratio']:>7.3f}"
+                    if "python_loop_us" in r else f"{'-':>11}{'-':>7}")
             lines.append(
                 f"{name:<10}{fn:<8}{r['python_us']:>10.1f}{r['c_us']:>9.1f}{r['ratio']:>7.3f}"
-                f"{r['ratio_cpu']:>10.3f}{r['contacts']:>10.2f}  {same}"
+                f"{r['ratio_cpu']:>10.3f}{loop}{r['contacts']:>10.2f}  {same}"
             )
         soq = rec.get("step_over_quick")
         if soq:
@@ -44,7 +46,8 @@ def _table(results: dict) -> list[str]:
     verdict = "met" if bar["met"] else "NOT met"
     cpu = "met" if bar["met_cpu"] else "NOT met"
     lines.append(
-        f"bar python/C <= {bar['max_step_ratio']} with dWorldStep: {verdict} (CPU time: {cpu})"
+        f"bar python/C <= {bar['max_step_ratio']} ({results['meta'].get('loop', '?')} loop, "
+        f"every scenario and step function): {verdict} (CPU time: {cpu})"
     )
     return lines
 
@@ -195,3 +198,62 @@ def bench_episode(names: tuple[str, ...], step_functions: tuple[str, ...], loops
     _write_or_fail(out, results)
     if as_json:
         click.echo(json.dumps(results, indent=2))
+
+
+@bench.command("cost")
+@click.argument("run_files", metavar="RUN.h5...", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--profile", "profile_file", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Also cost the stages at the CPU µs per physics step of an "
+                                 "episode profile (bench/results/episode-profile.json).")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the JSON here.")
+def bench_cost(run_files: tuple[Path, ...], profile_file: Path | None, as_json: bool,
+               out: Path | None) -> None:
+    """CPU-hours of one 4000-episode HumanoidMaze run and of make reproduce-10-runs, from the
+    run files' wall seconds per simulated second (per task and step function) and typical
+    episode lengths; stages no file measured are extrapolated, and said so."""
+    from experiments.bench_cost import CostError, cost_lines, run_cost
+
+    for path in run_files:
+        if not path.is_file():
+            raise BenchCliError(f"{path}: no such run file")
+    profile = None
+    if profile_file is not None:
+        try:
+            profile = json.loads(profile_file.read_text())
+        except (OSError, ValueError) as e:
+            raise BenchCliError(f"--profile {profile_file}: not a readable JSON ({e})") from None
+    try:
+        cost = run_cost(run_files, profile=profile)
+    except CostError as e:
+        raise BenchCliError(str(e)) from None
+    if not cost["measured"]:
+        raise BenchCliError("the run files have no episodes yet: nothing to measure")
+    cost["command"] = "lsf bench cost " + " ".join(map(str, run_files)) + (
+        f" --profile {profile_file}" if profile_file is not None else "")
+    _write_or_fail(out, cost)
+    click.echo(json.dumps(cost, indent=2) if as_json else "\n".join(cost_lines(cost)))
+
+
+@bench.command("checkpoint")
+@click.argument("checkpoint_file", metavar="F.h5.ckpt",
+                type=click.Path(dir_okay=False, exists=True, path_type=Path))
+@click.option("--repeats", type=int, default=3, show_default=True)
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the JSON here.")
+def bench_checkpoint(checkpoint_file: Path, repeats: int, out: Path | None) -> None:
+    """Size and write time of a real checkpoint re-written by experiments.checkpoint.save, and
+    of its arrays without and with HDF5 compression (lzf, gzip level 1, with/without shuffle)."""
+    if repeats < 1:
+        raise BenchCliError(f"--repeats {repeats} must be at least 1")
+    from experiments.bench_cost import checkpoint_cost
+
+    try:
+        res = checkpoint_cost(checkpoint_file, repeats)
+    except (OSError, KeyError) as e:
+        raise BenchCliError(f"{checkpoint_file}: not a readable lsf checkpoint ({e})") from None
+    res["command"] = f"lsf bench checkpoint {checkpoint_file} --repeats {repeats}"
+    _write_or_fail(out, res)
+    click.echo(json.dumps(res, indent=2))
