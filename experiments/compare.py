@@ -150,9 +150,10 @@ class _Tracker:
 class RunsIncomplete(RuntimeError):
     """Some runs failed or were stopped; the others are done. Rerunning resumes them."""
 
-    def __init__(self, message: str, interrupted: bool) -> None:
+    def __init__(self, message: str, interrupted: bool, exit_code: int = 1) -> None:
         super().__init__(message)
         self.interrupted = interrupted
+        self.exit_code = exit_code  # 128 + the stop signal's number when stopped, else 1
 
 
 def run_agents(
@@ -232,8 +233,10 @@ def run_agents(
     stopped = [s for t in trackers for s in t.stopped]
     if failures or stopped:
         parts = failures + ([f"{', '.join(stopped)} stopped, checkpointed"] if stopped else [])
+        interrupted = bool(stopped) and not failures
         raise RunsIncomplete("; ".join(parts) + "; rerun the same command to resume them",
-                             interrupted=bool(stopped) and not failures)
+                             interrupted, (stop.exit_code if stop.count else 130)
+                             if interrupted else 1)
     return paths
 
 

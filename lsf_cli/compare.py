@@ -83,7 +83,7 @@ def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
         raise UsageError(" ".join(str(e).split())) from None
     except RunsIncomplete as e:
         click.echo(f"lsf compare: {e}", err=True)
-        sys.exit(130 if e.interrupted else 1)
+        sys.exit(e.exit_code)
     for path in written:
         click.echo(f"wrote {path}")
     for name, a in summary["agents"].items():
