@@ -113,5 +113,9 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         raise click.ClickException(str(e)) from None
     except OSError as e:
         raise UsageError(f"{figures}: cannot write the figures ({e.strerror or e})") from None
+    except KeyboardInterrupt:
+        click.echo("lsf reproduce: interrupted while drawing the figures; the runs are done: "
+                   "`lsf plot` draws them", err=True)
+        sys.exit(130)
     k = success_count(paths, last=LAST_MAZE, echo=click.echo)
     click.echo(f"maze success: {k}/{len(paths)}")

@@ -75,12 +75,12 @@ def wait_until(predicate, timeout: float, every: float = 0.2) -> bool:
 class Reproduce:
     """`lsf reproduce` of the smoke maze seeds 0-1, two at a time, as a real process."""
 
-    def __init__(self, out: Path, episodes: int = EPISODES) -> None:
+    def __init__(self, out: Path, episodes: int = EPISODES, extra: tuple[str, ...] = ()) -> None:
         self.out = out
         self.proc = subprocess.Popen(
             [*LSF, "reproduce", "--preset", "smoke", "--seeds", "0-1", "--jobs", "2",
              "--episodes", str(episodes), "--out", str(out / "runs"),
-             "--figures", str(out / "figures")],
+             "--figures", str(out / "figures"), *extra],
             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
             start_new_session=True)
         self.seen: set[int] = set()  # every process of the run ever seen
@@ -115,8 +115,9 @@ class Reproduce:
 
 
 @contextmanager
-def reproduce(out: Path, episodes: int = EPISODES) -> Iterator[Reproduce]:
-    r = Reproduce(out, episodes)
+def reproduce(out: Path, episodes: int = EPISODES,
+              extra: tuple[str, ...] = ()) -> Iterator[Reproduce]:
+    r = Reproduce(out, episodes, extra)
     try:
         yield r
     finally:
@@ -164,7 +165,8 @@ def test_sigterm_stops_every_worker_and_the_runs_resume_bit_identically(tmp_path
         same_rows(runs / f"maze-s{seed}.h5", tmp_path / "ref" / "runs" / f"maze-s{seed}.h5")
 
 
-@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGHUP])
+@pytest.mark.parametrize("sig", [  # SIGHUP takes SIGINT's path (experiments/stopping.py)
+    signal.SIGINT, pytest.param(signal.SIGHUP, marks=pytest.mark.slow)])
 def test_sigint_and_sighup_to_the_pid_stop_the_workers(sig: int, tmp_path: Path) -> None:
     with reproduce(tmp_path, episodes=36) as r:
         r.wait_running()
@@ -200,3 +202,20 @@ def test_workers_die_with_their_parent_on_sigkill(tmp_path: Path) -> None:
     for seed in SEEDS:  # each orphan stopped as on Ctrl-C: its last episode checkpointed
         path = tmp_path / "runs" / f"maze-s{seed}.h5"
         assert checkpoint_done(path) == episode_rows(path)[1] < 36
+
+
+@pytest.mark.slow
+@pytest.mark.ray
+def test_sigterm_cancels_the_ray_tasks(tmp_path: Path) -> None:
+    """`--ray local`: the first SIGTERM cancels the tasks without force (each run finishes its
+    episode, checkpointed), the local Ray cluster is shut down: nothing of the run is left."""
+    with reproduce(tmp_path, episodes=36, extra=("--ray", "local")) as r:
+        r.wait_running()
+        os.kill(r.proc.pid, signal.SIGTERM)
+        rc = r.proc.wait(STOP_TIMEOUT)
+        out = r.output()
+        assert rc == 128 + signal.SIGTERM, out
+        assert_no_process_left(r)
+    for seed in SEEDS:
+        path = tmp_path / "runs" / f"maze-s{seed}.h5"
+        assert checkpoint_done(path) == episode_rows(path)[1] < 36, out
