@@ -203,6 +203,11 @@ def _read_checkpoint(path: Path) -> tuple[int, dict[str, np.ndarray], dict[str, 
     return done, arrays, meta, tables
 
 
+def _read_dataset(_name: str, obj: Any) -> None:
+    if isinstance(obj, h5py.Dataset):
+        obj[()]  # noqa: B018  (reading is the point)
+
+
 def _write_compressed(path: Path, arrays: dict[str, np.ndarray], compression: str | None,
                       opts: int | None, shuffle: bool) -> None:
     with h5py.File(path, "w") as f:
@@ -249,8 +254,7 @@ def checkpoint_cost(path: Path, repeats: int = 3) -> dict[str, Any]:
                 w.append(time.perf_counter() - t0)
                 t0 = time.perf_counter()
                 with h5py.File(target, "r") as f:
-                    f["arrays"].visititems(lambda _n, o: o[()] if isinstance(o, h5py.Dataset)
-                                           else None)
+                    f["arrays"].visititems(_read_dataset)
                 r.append(time.perf_counter() - t0)
             out["variants"][name] = {"bytes": target.stat().st_size,
                                      "write_s": statistics.median(w),

@@ -74,7 +74,8 @@ def test_run_benchmark_json_shape() -> None:
     for rec in res["scenarios"].values():
         for fn in bs.STEP_FUNCTIONS:
             r = rec[fn]
-            assert {"python_us", "c_us", "ratio", "contacts", "identical"} <= set(r)
+            assert {"python_us", "c_us", "ratio", "contacts", "identical", "python_loop_us",
+                    "python_loop_ratio"} <= set(r)
             assert r["python_us"] > 0 and r["c_us"] > 0 and r["ratio"] > 0
             assert r["identical"] is True
         assert rec["step_over_quick"]["c"] > 0
@@ -129,3 +130,34 @@ def test_bench_episode_rejects_bad_arguments_in_one_line() -> None:
     out = CliRunner().invoke(cli, ["bench", "episode", "--maze-seconds", "0"])
     assert out.exit_code == 2
     assert out.output.strip().count("\n") == 0 and "--maze-seconds" in out.output
+
+
+def test_run_cost_says_what_it_measured_and_what_it_extrapolated() -> None:
+    from experiments.bench_cost import cost_lines, run_cost
+
+    run = Path(__file__).resolve().parents[1] / "bench/results/runs/crawl-scratch-3dof-step-s0.h5"
+    cost = run_cost([run])
+    (m,) = cost["measured"]
+    assert (m["task"], m["step_function"], m["agent"]) == ("crawl", "step", "scratch")
+    assert m["episodes"] == 300 and 0 < m["outside_world_step"] < 1
+    c = cost["step"]
+    assert [s["measured"] for s in c["stages"]] == [True, False, False, False]
+    assert c["ten_runs_cpu_hours"] == pytest.approx(10 * c["one_run_cpu_hours"])
+    assert sum(s["cpu_hours"] for s in c["stages"]) == pytest.approx(c["one_run_cpu_hours"])
+    text = "\n".join(cost_lines(cost))
+    assert "NOT measured" in text and "quick" not in cost
+
+
+def test_checkpoint_cost_rewrites_a_checkpoint(tmp_path: Path) -> None:
+    from experiments import checkpoint
+    from experiments.bench_cost import checkpoint_cost
+
+    rng = np.random.default_rng(0)
+    arrays = {f"modules/{i}/policy/theta": rng.normal(size=(50, 40)) for i in range(3)}
+    run = tmp_path / "run.h5"
+    checkpoint.save(run, 7, arrays, {"note": "test"}, {})
+    res = checkpoint_cost(checkpoint.checkpoint_path(run), repeats=1)
+    assert res["modules"] == 3 and res["array_bytes"] == 3 * 50 * 40 * 8
+    assert res["checkpoint_save"]["bytes"] > res["array_bytes"]
+    assert set(res["variants"]) == {"none", "lzf", "lzf+shuffle", "gzip1", "gzip1+shuffle"}
+    assert all(v["bytes"] > 0 and v["write_s"] > 0 for v in res["variants"].values())
