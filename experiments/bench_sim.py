@@ -4,8 +4,10 @@ Three scenarios of per-control-step PD targets (pure functions of a seed), both 
 The C driver (bench/sim_c.c, compiled on demand into bench/build/) reads the same model text
 (:func:`robot.model.export_text`), the same link poses (:func:`robot.sim.forward_kinematics`) and
 the same targets, and runs the same per-physics-step order; its final state must equal the Python
-simulator's bit for bit, which proves that both simulate the same model. Python and C runs are
-interleaved and their ratio is taken pair by pair (the host is noisy); medians are reported.
+simulator's bit for bit, which proves that both simulate the same model. The simulator runs with
+its default, compiled loop (robot/cloop.c: ``python_us``, ``ratio``) and with the Python loop
+(``python_loop_us``, ``python_loop_ratio``); the three runs of one repeat are interleaved (order
+rotated) and ratios are taken within the repeat (the host is noisy); medians are reported.
 """
 
 from __future__ import annotations
@@ -39,8 +41,8 @@ DEFAULT_OUT = REPO / "bench" / "results" / "sim.json"
 
 SCENARIOS = ("lying", "flailing", "crawling")
 STEP_FUNCTIONS = ("step", "quick")
-#: The bar: Python / C with dWorldStep, on every scenario.
-MAX_STEP_RATIO = 1.25
+#: The bar: the simulator (compiled loop) / C, on every scenario and both step functions.
+MAX_STEP_RATIO = 1.10
 
 FLAIL_PERIOD = 0.1  # s between random targets
 FLAIL_SHRINK = 0.2  # targets uniform within the joint limits shrunk by 20 %
@@ -173,9 +175,11 @@ def run_python(
     quick_iterations: int = 20,
     pose: str = "lying",
     model: Model = HUMANOID,
+    loop: str = "c",
 ) -> RunResult:
     """robot.sim.Simulator: step_control(row, 25) per target row; only rows after warm-up timed."""
-    config = SimConfig(step_function=step_function, quick_iterations=quick_iterations, model=model)
+    config = SimConfig(step_function=step_function, quick_iterations=quick_iterations, model=model,
+                       loop=loop)
     sim = Simulator(config)
     sim.reset(pose)  # reseeds ODE's random generator, as the C driver does
     n = model.steps_per_control
@@ -328,8 +332,9 @@ def metadata(command: str | None) -> dict:
 
 @dataclass(frozen=True)
 class Pair:
-    python: RunResult
+    python: RunResult  # the simulator with its compiled loop
     c: RunResult
+    python_loop: RunResult | None = None  # the simulator with the Python loop
 
     @property
     def ratio(self) -> float:
@@ -341,21 +346,31 @@ class Pair:
 
     @property
     def identical(self) -> bool:
-        return self.python.state == self.c.state and self.python.contacts == self.c.contacts
+        runs = [self.python] + ([self.python_loop] if self.python_loop is not None else [])
+        return all(r.state == self.c.state and r.contacts == self.c.contacts for r in runs)
 
 
 def run_pair(
     targets: np.ndarray, c_cmd: list[str], step_function: str, warmup: int,
-    quick_iterations: int, c_first: bool,
+    quick_iterations: int, c_first: bool, rotation: int | None = None,
 ) -> Pair:
-    """One Python run and one C run of the same inputs, back to back (order alternated)."""
-    if c_first:
-        c = run_c(c_cmd)
-        py = run_python(targets, step_function, warmup, quick_iterations)
-    else:
-        py = run_python(targets, step_function, warmup, quick_iterations)
-        c = run_c(c_cmd)
-    return Pair(py, c)
+    """The simulator (compiled loop), the C driver and (``rotation`` given) the simulator with
+    the Python loop on the same inputs, back to back; the order alternates (C first or not) or
+    rotates through the three."""
+    runs: dict[str, Callable[[], RunResult]] = {
+        "c": lambda: run_c(c_cmd),
+        "python": lambda: run_python(targets, step_function, warmup, quick_iterations),
+    }
+    if rotation is not None:
+        runs["python_loop"] = lambda: run_python(targets, step_function, warmup,
+                                                 quick_iterations, loop="python")
+    order = list(runs)
+    if rotation is not None:
+        order = order[rotation % 3:] + order[: rotation % 3]
+    elif not c_first:
+        order.reverse()
+    out = {name: runs[name]() for name in order}
+    return Pair(out["python"], out["c"], out.get("python_loop"))
 
 
 def summarize(pairs: list[Pair]) -> dict:
@@ -378,9 +393,29 @@ def summarize(pairs: list[Pair]) -> dict:
             for p in pairs
         ],
     }
+    loops = [p for p in pairs if p.python_loop is not None]
+    if loops:
+        out.update(
+            python_loop_us=med(p.python_loop.us_per_step for p in loops),
+            python_loop_ratio=med(p.python_loop.us_per_step / p.c.us_per_step for p in loops),
+            python_loop_cpu_us=med(p.python_loop.cpu_us_per_step for p in loops),
+            python_loop_ratio_cpu=med(p.python_loop.cpu_us_per_step / p.c.cpu_us_per_step
+                                      for p in loops),
+        )
+        for rec, p in zip(out["pairs"], pairs, strict=True):
+            if p.python_loop is not None:
+                rec.update(python_loop_us=p.python_loop.us_per_step,
+                           python_loop_cpu_us=p.python_loop.cpu_us_per_step)
     if not out["identical"]:
         out["c_contacts"] = med(p.c.contacts_per_step for p in pairs)
     return out
+
+
+def default_loop() -> str:
+    """The loop a default simulator runs here: "c", or "python" if the library is missing."""
+    sim = Simulator(SimConfig())
+    sim.reset("lying")
+    return sim.loop
 
 
 def step_over_quick(record: dict) -> dict | None:
@@ -404,8 +439,10 @@ def run_benchmark(
     seed: int = 0,
     command: str | None = None,
     progress: Callable[[str], None] | None = None,
+    python_loop: bool = True,
 ) -> dict:
-    """Interleaved Python/C runs per scenario and step function; JSON-ready results."""
+    """Interleaved simulator/C runs per scenario and step function (and the simulator with its
+    Python loop, if ``python_loop``); JSON-ready results."""
     if not seconds > 0 or repeats < 1 or warmup_seconds < 0:
         raise ValueError("seconds must be > 0, repeats >= 1 and warmup_seconds >= 0")
     model = HUMANOID
@@ -422,13 +459,17 @@ def run_benchmark(
         for r in range(repeats):
             for i, (s, f) in enumerate(pairs):
                 cmd = c_command(binary, inputs, s, f, warmup, quick_iterations)
-                pair = run_pair(targets[s], cmd, f, warmup, quick_iterations, (r + i) % 2 == 1)
+                pair = run_pair(targets[s], cmd, f, warmup, quick_iterations, (r + i) % 2 == 1,
+                                rotation=r + i if python_loop else None)
                 pairs[s, f].append(pair)
                 if progress is not None:
+                    extra = "" if pair.python_loop is None else (
+                        f"  (Python loop {pair.python_loop.us_per_step:7.1f} µs, ratio "
+                        f"{pair.python_loop.us_per_step / pair.c.us_per_step:.3f})")
                     progress(
                         f"{s:<9} {f:<5} #{r + 1}: python {pair.python.us_per_step:7.1f} µs  "
                         f"C {pair.c.us_per_step:7.1f} µs  ratio {pair.ratio:.3f} "
-                        f"(CPU time {pair.cpu_ratio:.3f})  "
+                        f"(CPU time {pair.cpu_ratio:.3f}){extra}  "
                         f"{'identical' if pair.identical else 'DIFFERENT'}"
                     )
     results: dict[str, dict] = {}
@@ -438,16 +479,18 @@ def run_benchmark(
         if soq is not None:
             rec["step_over_quick"] = soq
         results[s] = rec
-    step = [results[s]["step"] for s in scenarios if "step" in results[s]]
+    every = [results[s][f] for s in scenarios for f in step_functions]
     meta.update(
         seconds=seconds, repeats=repeats, warmup_seconds=warmup_seconds, seed=seed,
         quick_iterations=quick_iterations, physics_step_s=model.time_step,
         control_step_s=model.control_step, loadavg_end=list(os.getloadavg()),
         wall_s=time.perf_counter() - wall0,
+        loop=default_loop(),
         bar={
             "max_step_ratio": MAX_STEP_RATIO,
-            "met": bool(step) and max(r["ratio"] for r in step) <= MAX_STEP_RATIO,
-            "met_cpu": bool(step) and max(r["ratio_cpu"] for r in step) <= MAX_STEP_RATIO,
+            "step_functions": list(step_functions),
+            "met": bool(every) and max(r["ratio"] for r in every) <= MAX_STEP_RATIO,
+            "met_cpu": bool(every) and max(r["ratio_cpu"] for r in every) <= MAX_STEP_RATIO,
         },
     )
     return {"scenarios": results, "meta": meta}
