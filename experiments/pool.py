@@ -71,6 +71,7 @@ class _Child:
     def result(self, stopping: bool) -> JobResult:
         kind, value = self.outcome or ("died", None)
         if kind == "done":
+            assert isinstance(value, JobResult)
             return value
         if kind == "stopped":
             raise RunStopped(value)

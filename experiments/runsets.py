@@ -44,7 +44,8 @@ class RunId:
 
 
 def run_id(path: Path, config: Mapping[str, Any], attrs: Mapping[str, Any]) -> RunId:
-    physics = config.get("physics") if isinstance(config.get("physics"), dict) else {}
+    physics = config.get("physics")
+    physics = physics if isinstance(physics, dict) else {}
     step = str(attrs.get("step_function") or physics.get("step_function") or "?")
     kind = (step, str(config.get("preset", "?")), str(config.get("task", "?")))
     return RunId(Path(path), kind, config.get("seed", "?"), config)

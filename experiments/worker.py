@@ -83,8 +83,10 @@ def run_seed(job: Job, early: EarlyStop | None = None) -> JobResult:
         how = f"resuming from episode {start}" if start else "from the start"
         log.write(f"# {time.strftime('%Y-%m-%d %H:%M:%S')} seed {job.seed} on {host} "
                   f"(pid {os.getpid()}): {config.episodes} episodes, {how}\n")
-        progress = Progress(config.episodes, start_episode=start,
-                            write=lambda s: log.write(s + "\n"))
+        def write(line: str) -> None:
+            log.write(line + "\n")
+
+        progress = Progress(config.episodes, start_episode=start, write=write)
 
         def after_episode(ep: int, row: dict[str, Any]) -> None:
             progress(ep, row)
