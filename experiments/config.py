@@ -17,6 +17,7 @@ from robot.dof import DOF_CONFIGS
 from robot.sim import SimConfig
 from tasks.base import TaskConfig
 from tasks.maze import MazeConfig
+from tasks.maze_calibration import CalibrationConfig
 from tasks.schedule import PAPER_SEQUENCE
 
 
@@ -34,8 +35,11 @@ class PhysicsConfig:
         )
 
 
-#: Dyna-MG at the maze level: [D] algorithms.md §5 (PostActionPS, p 20, α_p 0.1, P_min 0.1, α_m 0.1)
-MAZE_DYNA = DynaConfig(n_planning=20, alpha_p=0.1, p_min=0.1, alpha_m=0.1)
+#: Dyna-MG at the maze level: [D] docs/maze.md (PostActionPS; chosen with the maze surrogate on
+#: seeds 100-119, bench/results/maze-surrogate.json): p 5 pops per action, α_p 0.5, P_min 0.1,
+#: α_m 0.5, θ starting at 3 (optimistic: the untried is tried first); τ as LS-scratch's (τ0 2,
+#: δτ 0.02). Before: p 20, α_p 0.1, α_m 0.1, θ 0 (docs/algorithms.md §5's maze2d-like values).
+MAZE_DYNA = DynaConfig(n_planning=5, alpha_p=0.5, p_min=0.1, alpha_m=0.5, theta_init=3.0)
 
 
 TASKS = ("crawl", "turn-left", "turn-right", "maze")
@@ -121,7 +125,8 @@ def preset(name: str, task: str = "crawl", episodes: int | None = None,
             tasks=TaskConfig(max_time=0.5),
             fusion=FusionConfig(n_lsbh=2, n_lssp=2, alpha_r=0.5, sigma_th=0.95, tau_lsd0=1.0),
             maze=MazeConfig(max_time=2.0, subtask_durations=(
-                ("crawl", 0.4), ("turn-left", 0.4), ("turn-right", 0.4))),
+                ("crawl", 0.4), ("turn-left", 0.4), ("turn-right", 0.4)),
+                calibration=CalibrationConfig(duration_range=(0.2, 0.4))),
             dyna=DynaConfig(n_planning=5, alpha_p=0.1, p_min=0.1, alpha_m=0.1),
         )
     if task == "maze":

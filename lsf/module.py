@@ -139,17 +139,52 @@ class WfDcobModule:
         duration: float,
         stop: Callable[[Simulator], bool] | None = None,
         learn: bool = True,
+        tau: float | None = None,
     ) -> EpisodeResult:
         """A sub-episode of ``task`` from the robot's current state (docs/algorithms.md §6.5): it
         ends at the first action boundary where ``duration`` has elapsed, ``stop(sim)`` holds
-        (the maze ended) or the task itself ends; its last update bootstraps (not terminal)."""
+        (the maze ended) or the task itself ends; its last update bootstraps (not terminal).
+
+        ``tau`` given: a fixed policy, Boltzmann at that temperature (0: greedy) with no call
+        to the learner at all, so no learning state changes (frozen primitives, evaluations)."""
         task.attach(sim)
         t0 = sim.time
 
         def until(s: Simulator) -> bool:
             return s.time - t0 >= duration or (stop is not None and stop(s))
 
+        if tau is not None:
+            return self._run_fixed(sim, task, rng, tau, until)
         return self._run(sim, task, rng, learn, until)
+
+    def _run_fixed(
+        self,
+        sim: Simulator,
+        task: Task,
+        rng: np.random.Generator,
+        tau: float,
+        until: Callable[[Simulator], bool],
+    ) -> EpisodeResult:
+        """Run the current policy (Boltzmann at ``tau``) without touching the learner."""
+        odo = Odometer(sim)
+        x, phi = self.observe(sim)
+        wf = self.wf
+        n_actions = 0
+        diverged = goal = False
+        while True:
+            try:
+                self.act(sim, task, x, phi, wf.choose(phi, tau, rng))
+            except SimulationDiverged as e:
+                log.warning("sub-episode ended: simulation diverged (%s)", e)
+                diverged = True
+                break
+            n_actions += 1
+            x, phi = self.observe(sim)
+            odo.update()
+            over, goal = task.done(sim)
+            if over or until(sim):
+                break
+        return odo.result(task, n_actions, diverged, goal)
 
     def _run(
         self,
@@ -264,6 +299,35 @@ class DynaModule:
                     dyna.abort_episode()
                 break
             h = dyna.step(r, phi, rng, duration=sub.duration) if learn else dyna.select(phi, rng)
+        return odo.result(task, n_actions, diverged, goal)
+
+    def evaluate_episode(
+        self,
+        sim: Simulator,
+        task: Task,
+        rng: np.random.Generator,
+        execute: Callable[[Simulator, int, np.random.Generator], EpisodeResult],
+    ) -> EpisodeResult:
+        """One greedy episode (argmax_h Q, ties by ``rng``) with no call to the learner: nothing
+        of the module changes (greedy evaluations, docs/maze.md)."""
+        task.start(sim)
+        odo = Odometer(sim)
+        phi = self.observe(sim)
+        avf = self.dyna.avf
+        n_actions = 0
+        diverged = goal = False
+        while True:
+            sub = execute(sim, avf.choose(phi, 0.0, rng), rng)
+            n_actions += 1
+            if sub.diverged:
+                diverged = True
+                break
+            task.goal_reward(sim)
+            phi = self.observe(sim)
+            odo.update()
+            over, goal = task.done(sim)
+            if over:
+                break
         return odo.result(task, n_actions, diverged, goal)
 
     def state_dict(self) -> dict[str, np.ndarray]:

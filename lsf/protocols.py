@@ -70,7 +70,7 @@ class MotorPolicy(Policy, Protocol):
 
     def run_segment(self, sim: Simulator, task: Task, rng: np.random.Generator, duration: float,
                     stop: Callable[[Simulator], bool] | None = None,
-                    learn: bool = True) -> EpisodeResult: ...
+                    learn: bool = True, tau: float | None = None) -> EpisodeResult: ...
 
 
 class PlanningPolicy(Policy, Protocol):
@@ -79,6 +79,9 @@ class PlanningPolicy(Policy, Protocol):
 
     def run_episode(self, sim: Simulator, task: Task, rng: np.random.Generator,
                     execute: SubtaskExecutor, learn: bool = True) -> EpisodeResult: ...
+
+    def evaluate_episode(self, sim: Simulator, task: Task, rng: np.random.Generator,
+                         execute: SubtaskExecutor) -> EpisodeResult: ...
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None: ...
 
@@ -130,6 +133,15 @@ class PlanningTask(Protocol):
 
     def subtask_duration(self, name: str) -> float:
         """T_sub of subtask ``name`` [s]."""
+        ...
+
+    #: whether its subtasks' modules go on learning and being re-selected (False: frozen)
+    subtasks_learn: bool
+
+    def calibrate(self, actions: tuple[str, ...],
+                  history: dict[str, list[tuple[float, float, float]]]) -> list[Any]:
+        """The subtask durations of a new H from each subtask's recent episodes (duration,
+        displacement, heading change): tasks.maze_calibration.Calibration rows."""
         ...
 
     def goal_reward(self, sim: Simulator) -> float:

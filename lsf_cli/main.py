@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import errno
 import json
 import math
@@ -16,6 +17,7 @@ from lsf_cli.errors import OneLineErrors, OneLineGroup, UsageError
 from robot.dof import all_configs
 from robot.model import HEAD, HUMANOID
 from robot.sim import STEP_FUNCTIONS
+from tasks.maze import MAZE_PRIMITIVES
 
 
 @click.group(cls=OneLineGroup)
@@ -112,9 +114,13 @@ cli.add_command(bench)
 @click.option("--record-poses", "record_poses", type=int, multiple=True, metavar="EPISODE",
               help="Also record the body poses of EPISODE (Fig. 7; repeatable). The last maze "
                    "episode is always recorded.")
+@click.option("--maze-primitives", type=click.Choice(MAZE_PRIMITIVES), default="learning",
+              show_default=True,
+              help="Whether crawl and turn modules go on learning and being re-selected while "
+                   "they serve as maze actions (learning, the paper's) or not (frozen).")
 def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
             preset_name: str, step_function: str, resume: bool, force: bool,
-            checkpoint_every: int, record_poses: tuple[int, ...]) -> None:
+            checkpoint_every: int, record_poses: tuple[int, ...], maze_primitives: str) -> None:
     """Run TASK and record it to an HDF5 run file.
 
     TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
@@ -148,6 +154,8 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     try:
         config = preset(preset_name, task=task, episodes=episodes, ls=ls, dof=dof, seed=seed,
                         physics=PhysicsConfig(step_function=step_function))
+        config = dataclasses.replace(config, maze=dataclasses.replace(
+            config.maze, primitives=maze_primitives))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     stopped = ""
@@ -188,6 +196,10 @@ cli.add_command(render)
 from lsf_cli.compare import compare  # noqa: E402
 
 cli.add_command(compare)
+
+from lsf_cli.maze import maze  # noqa: E402
+
+cli.add_command(maze)
 
 
 def main() -> None:

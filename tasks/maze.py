@@ -2,7 +2,7 @@
 
 Known [P]: reward 10 at the goal, which ends the episode; the high-level actions are the learned
 crawl, turn-left and turn-right, learned at the maze level by LS-planning (Dyna) on the action
-space built by LS-hierarchy. Everything else is a design choice of algorithms.md §7 [D], all in
+space built by LS-hierarchy. Everything else is a design choice of docs/maze.md [D], all in
 :class:`MazeConfig`: the arena (SkyAI def-walls map 3 scaled to L = 1 m), start and goal, the
 300 s time-out, the state (x, y, cos ψ, sin ψ), Dyna's 5×5×8 BFs and the subtask durations.
 """
@@ -18,13 +18,16 @@ import numpy as np
 from robot.model import HUMANOID, Model, Pose
 from robot.sim import Simulator, StepReward, quat_to_rot, rot_to_quat
 from tasks.base import Task
+from tasks.maze_calibration import Calibration, CalibrationConfig, calibrate, subtask_figures
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
+MAZE_PRIMITIVES = ("learning", "frozen")
+STUCK_RULES = ("flipped-or-motionless", "none")
 
 
 @dataclass(frozen=True)
 class MazeConfig:
-    """Every maze parameter; all [D] (algorithms.md §7), in the README's Deviations table."""
+    """Every maze parameter; all [D] (docs/maze.md), in the README's Deviations table."""
 
     L: float = 1.0  # arena half-width [m]: walls on the square [-L, L]^2  # noqa: N815
     #: def-walls map 3 in unit coordinates (× L): one slanted inner wall
@@ -36,15 +39,49 @@ class MazeConfig:
     goal: tuple[float, float] = (0.5, 0.5)  # × L
     goal_radius: float = 0.2  # × L
     goal_reward: float = 10.0  # [P]
-    max_time: float = 300.0  # [s] time-out (bootstraps, A9)
+    #: [s] time-out (bootstraps, A9); [D] 120 s, chosen with the surrogate (was 300 s): ~4x
+    #: the time of a good path, so exploring episodes cost less robot time
+    max_time: float = 120.0
     bf_grid: int = 5  # 5×5 position centres ...
     bf_extent: float = 0.8  # ... on [-0.8L, 0.8L]^2
     sigma_xy_factor: float = 0.4  # σ_xy = 0.4 × spacing
     n_heading: int = 8  # heading centres (cos, sin) on the unit circle
     sigma_h: float = 0.3
-    #: subtask durations T_sub [s] (starting values of §7; keep fixed within a run)
+    #: subtask durations T_sub [s] (starting values of §5; keep fixed within a run); with
+    #: ``calibration.rule`` "calibrated" only the fallback of a subtask without episodes
     subtask_durations: tuple[tuple[str, float], ...] = (
         ("crawl", 3.0), ("turn-left", 3.0), ("turn-right", 3.0))
+    #: [D] T_sub from the subtasks' recorded performance when H is built (docs/maze.md)
+    calibration: CalibrationConfig = CalibrationConfig()
+    #: [D] "learning" (the paper's reading, A11): the subtasks' modules go on learning and are
+    #: re-selected every N_LSBh sub-episodes; "frozen": the current module of each subtask runs
+    #: as it is (Boltzmann at its current τ, no update, no statistics, no re-selection)
+    primitives: str = "learning"
+    #: [D] stuck rule: "flipped-or-motionless" ends the episode as a time-out (bootstrapping)
+    #: when the torso lies on its back (its x axis, the face direction, has a world z above
+    #: ``flip_z``; lying prone it is -0.99) or the base moved less than ``stuck_distance`` and
+    #: turned less than ``stuck_angle`` in the last ``stuck_time`` seconds; "none": only goal
+    #: and time-out end it
+    stuck_rule: str = "flipped-or-motionless"
+    stuck_time: float = 30.0  # [s]
+    stuck_distance: float = 0.05  # [m]
+    stuck_angle: float = 0.35  # [rad] (20°)
+    flip_z: float = 0.5
+
+    def __post_init__(self) -> None:
+        if self.primitives not in MAZE_PRIMITIVES:
+            raise ValueError(f"maze primitives={self.primitives!r} is unknown; use one of: "
+                             + ", ".join(MAZE_PRIMITIVES))
+        if self.stuck_rule not in STUCK_RULES:
+            raise ValueError(f"stuck_rule={self.stuck_rule!r} is unknown; use one of: "
+                             + ", ".join(STUCK_RULES))
+        if not self.max_time > 0:
+            raise ValueError(f"maze max_time={self.max_time!r} must be positive")
+
+    @property
+    def bf_spacing(self) -> float:
+        """The distance between neighbouring BF position centres [m] (0.4 m)."""
+        return 2 * self.bf_extent * self.L / (self.bf_grid - 1)
 
     def subtask_duration(self, name: str) -> float:
         for task, t in self.subtask_durations:
@@ -87,7 +124,7 @@ def placed_pose(pose: Pose, xy: tuple[float, float], heading: float) -> Pose:
 
 
 def maze_state(sim: Simulator) -> np.ndarray:
-    """X_maze = (x, y, cos ψ, sin ψ) of the base (§7: yaw is needed for a Markov maze)."""
+    """X_maze = (x, y, cos ψ, sin ψ) of the base (§4: yaw is needed for a Markov maze)."""
     p, _ = sim.base_pose()
     psi = sim.heading()
     return np.array([p[0], p[1], math.cos(psi), math.sin(psi)])
@@ -95,7 +132,7 @@ def maze_state(sim: Simulator) -> np.ndarray:
 
 def bf_layout(cfg: MazeConfig) -> tuple[np.ndarray, np.ndarray]:
     """Dyna's BFs of X_maze: 5×5 position centres × 8 heading centres (200), and the one
-    diagonal of widths σ they share (§7). LS-planning makes them an NGnet."""
+    diagonal of widths σ they share (§4). LS-planning makes them an NGnet."""
     ext = cfg.bf_extent * cfg.L
     xs = np.linspace(-ext, ext, cfg.bf_grid)
     spacing = xs[1] - xs[0]
@@ -125,9 +162,40 @@ class Maze(Task):
                                       (m.start[0] * m.L, m.start[1] * m.L), m.start_heading)
         self.goal_xy = np.array(m.goal) * m.L
 
+    @property
+    def subtasks_learn(self) -> bool:
+        """Whether the subtasks' modules learn while they serve as maze actions."""
+        return self.maze.primitives == "learning"
+
     def start(self, sim: Simulator) -> None:
         sim.reset(self.start_pose, walls=self.walls)
         self.attach(sim)
+
+    def attach(self, sim: Simulator) -> None:
+        """Start an episode on the robot as it is: rewards, time-out and the stuck rule."""
+        super().attach(sim)
+        self.end_reason = ""  # "goal", "time-out", "flipped" or "motionless" once over
+        self._anchor = self._where(sim)
+
+    @staticmethod
+    def _where(sim: Simulator) -> tuple[float, float, float, float]:
+        p, _ = sim.base_pose()
+        return sim.time, float(p[0]), float(p[1]), sim.heading()
+
+    def stuck(self, sim: Simulator) -> str:
+        """"flipped", "motionless" or "" (the stuck rule; called at action boundaries)."""
+        m = self.maze
+        if m.stuck_rule == "none":
+            return ""
+        if sim.base_rotation()[2, 0] > m.flip_z:
+            return "flipped"
+        now = self._where(sim)
+        t0, x0, y0, psi0 = self._anchor
+        if (math.hypot(now[1] - x0, now[2] - y0) >= m.stuck_distance
+                or abs(math.remainder(now[3] - psi0, 2 * math.pi)) >= m.stuck_angle):
+            self._anchor = now
+            return ""
+        return "motionless" if now[0] - t0 >= m.stuck_time else ""
 
     def make_step_reward(self, sim: Simulator) -> Callable[[], None]:
         def on_step() -> None:  # the maze rewards only the goal, at action boundaries
@@ -137,7 +205,8 @@ class Maze(Task):
 
     def at_goal(self, sim: Simulator) -> bool:
         p, _ = sim.base_pose()
-        return float(np.hypot(*(p[:2] - self.goal_xy))) < self.maze.goal_radius * self.maze.L
+        g = self.goal_xy
+        return math.hypot(p[0] - g[0], p[1] - g[1]) < self.maze.goal_radius * self.maze.L
 
     def goal_reward(self, sim: Simulator) -> float:
         """The maze reward of a finished high-level action: 10 if the goal is reached [P]."""
@@ -151,8 +220,32 @@ class Maze(Task):
     def subtask_duration(self, name: str) -> float:
         return self.maze.subtask_duration(name)
 
+    def calibrate(self, actions: tuple[str, ...],
+                  history: dict[str, list[tuple[float, float, float]]]) -> list[Calibration]:
+        """T_sub of each action from its task's last ``calibration.window`` episodes
+        ((duration, displacement, heading change) each; tasks.maze_calibration)."""
+        m = self.maze
+        w = m.calibration.window
+        figures = {}
+        for a in actions:
+            rows = history.get(a, [])[-w:]
+            if rows:
+                t, d, turn = zip(*rows, strict=True)
+                figures[a] = subtask_figures(a, t, d, turn)
+        return calibrate(m.calibration, m.bf_spacing, figures,
+                         {a: m.subtask_duration(a) for a in actions})
+
     def done(self, sim: Simulator) -> tuple[bool, bool]:
+        """(over, goal): the goal; the time-out; the stuck rule (ends as a time-out)."""
         if self.at_goal(sim):
+            self.end_reason = "goal"
             return True, True
-        return sim.time - self.t_start > self.maze.max_time, False
+        if sim.time - self.t_start > self.maze.max_time:
+            self.end_reason = "time-out"
+            return True, False
+        why = self.stuck(sim)
+        if why:
+            self.end_reason = why
+            return True, False
+        return False, False
 

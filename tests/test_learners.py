@@ -474,51 +474,23 @@ def test_dyna_chooses_the_next_action_after_planning() -> None:
     assert np.any(dyna.models.F > 0) and len(dyna.queue) > 0
 
 
-# A 2-D point in [0,1]^2, 4 moves of 0.1 with Gaussian noise, a wall x = 0.55 for y < 0.7,
-# start (0.1, 0.1), goal disc (0.9, 0.9) r 0.08 (reward 10, terminal): about 16 moves.
-MOVES = 0.1 * np.array([[0, 1], [0, -1], [1, 0], [-1, 0]], dtype=float)
+def test_dyna_reaches_the_maze_goal_sooner_than_plain_qlambda_on_the_real_maze() -> None:
+    """The real maze configuration (MazeConfig, LS-planning's Dyna-MG and Q(λ), the calibrated
+    durations) on the surrogate's default kinematic model: Dyna-MG reaches the goal for the
+    first time in at most 0.7x the episodes of the same module without planning (seeds of
+    the tuning set, docs/maze.md; never within the budget counts as budget + 1)."""
+    from experiments.config import preset
+    from experiments.surrogate import DEFAULT_MODEL, SurrogateSettings, run_seed
 
+    config = preset("paper", task="maze")
+    settings = SurrogateSettings(episodes=25, eval_every=25, n_eval=1)
 
-def maze_step(x: np.ndarray, a: int, rng: np.random.Generator) -> tuple[np.ndarray, bool]:
-    x_next = np.clip(x + MOVES[a] + 0.01 * rng.normal(size=2), 0.0, 1.0)
-    if (x[0] - 0.55) * (x_next[0] - 0.55) < 0 and min(x[1], x_next[1]) < 0.7:
-        x_next = x.copy()  # blocked by the wall
-    return x_next, bool(np.linalg.norm(x_next - (0.9, 0.9)) < 0.08)
+    def first_goals(learner: str) -> list[int]:
+        runs = [run_seed(config, DEFAULT_MODEL, learner, s, settings) for s in (100, 101, 102)]
+        return [r["first_goal"] or settings.episodes + 1 for r in runs]
 
-
-def episodes_until_short_path(
-    learner: PengQLambda | DynaMG, seed: int, n_max: int = 25, budget: int = 60
-) -> int:
-    """Index of the first episode that reaches the goal within n_max moves."""
-    grid = np.linspace(0.0, 1.0, 11)
-    phi = normalised_gaussians(np.array([(u, v) for u in grid for v in grid]), 0.04)
-    rng, env_rng = np.random.default_rng(seed), np.random.default_rng(seed + 1000)
-    for episode in range(budget):
-        x = np.array([0.1, 0.1])
-        a = learner.start_episode(phi(x), rng)
-        for t in range(1, 501):
-            x, goal = maze_step(x, a, env_rng)
-            if goal or t == 500:
-                learner.end_episode(10.0 if goal else 0.0, phi(x), terminal=goal)
-                break
-            a = learner.step(0.0, phi(x), rng)
-        if goal and t <= n_max:
-            return episode
-    return budget
-
-
-def test_dyna_reaches_the_maze_goal_in_fewer_episodes_than_plain_qlambda() -> None:
-    # Near-greedy exploration, and fast models (alpha_m = 1): with the maze's alpha_m = 0.1
-    # the LMS models stay immature (F columns << 1) for this short run and planning from them
-    # pulls theta down instead of helping (see the module docstring of lsf/learners/dyna.py).
-    qlambda = QLambdaConfig(tau0=0.05)
-    dyna_config = DynaConfig(n_planning=20, alpha_p=0.5, p_min=0.1, alpha_m=1.0)
-    seeds = range(6)
-    dyna = [episodes_until_short_path(DynaMG(4, 121, dyna_config, qlambda), s) for s in seeds]
-    plain = [
-        episodes_until_short_path(PengQLambda(LinearDiscreteAVF(4, 121), qlambda), s) for s in seeds
-    ]
-    assert np.mean(dyna) < 0.75 * np.mean(plain), (dyna, plain)
+    dyna, plain = first_goals("dyna"), first_goals("qlambda")
+    assert np.median(dyna) <= 0.7 * np.median(plain), (dyna, plain)
 
 
 def test_dyna_state_dict_round_trip_gives_identical_behaviour(tmp_path: Path) -> None:

@@ -1,16 +1,17 @@
-"""Dyna-MG with Peng's Q(lambda) on a linear discrete action-value function (algorithms.md §5,
+"""Dyna-MG with Peng's Q(lambda) on a linear discrete action-value function (docs/algorithms.md §5,
 §8-A8, §8-A9; Sutton et al. UAI 2008 Alg. 4; SkyAI td_dyna_da.cpp, models.cpp).
 
 Per action end, in this order (§5 [D]): model update -> Q(lambda) update -> queue inserts ->
 planning sweep -> only then choose the next action with the updated theta.
 
-Observed behaviour (tests/test_learners.py, an 11x11-BF point maze): the models start at
-F = 0 and learn by LMS, so a column F_a[:, j] reaches its full mass only after some
-1/(alpha_m phi_j^2) visits of (j, a). Until then planning backs theta_a(j) up towards an
-underestimate of gamma V(next). With alpha_m = 0.1 (the maze setting, §5 [D]) that held for
-the whole short run, and Dyna was no faster than plain Q(lambda). Nor was it faster under
-Boltzmann exploration at tau0 = 2, where the first episodes are mostly random. Planning
-clearly paid off with alpha_m = 1 and nearly greedy exploration.
+Observed behaviour (the maze surrogate, experiments/surrogate.py, docs/maze.md): the models
+start at F = 0 and learn by LMS, so a column F_a[:, j] reaches its full mass only after some
+1/(alpha_m phi_j^2) visits of (j, a); until then planning backs theta_a(j) up towards an
+underestimate of gamma V(next). With theta starting at 0 and no reward before the goal, Dyna
+and plain Q(lambda) act identically until the first goal (nothing to plan with). Starting theta
+optimistic (``theta_init`` > 0) makes the visited look worse than the untried, and planning
+spreads that over the model, so Dyna explores the maze in far fewer episodes; fast models
+(alpha_m = 0.5) and planning steps (alpha_p = 0.5) then carry the goal back quickly.
 """
 
 from __future__ import annotations
@@ -44,6 +45,13 @@ class DynaConfig:
     p_min: float = 0.3  # DynaPSStateTrProbMin
     n_planning: int = 5  # DynaPSPlanningCount, pops per sweep
     phi_insert_min: float = 0.2  # DynaPSFeatureValMin: insert s if phi_s(x_start) > this
+    #: [D] initial action values θ_a(j) (0: SkyAI's zero start); > 0 is optimistic, so that
+    #: the unvisited states and actions are tried first (docs/maze.md)
+    theta_init: float = 0.0
+    #: [D] the maze-level Boltzmann temperature τ = τ0 e^{-δτ N} of LS-planning's Q(λ);
+    #: None: LS-scratch's τ0 = 2, δτ = 0.02 (lsf.strategies.planning.planning_qlambda)
+    tau0: float | None = None
+    tau_decay: float | None = None
 
 
 class LinearModels:
@@ -51,7 +59,10 @@ class LinearModels:
     F (A, K, K) with F[a, i, j] = "feature j now -> feature i after action a", b (A, K)."""
 
     def __init__(self, n_actions: int, n_features: int) -> None:
-        self.F = np.zeros((n_actions, n_features, n_features))
+        #: stored transposed, Ft[a, j, i] = F[a, i, j], so that a predecessor j's predicted
+        #: next features F_a[:, j] (planning's inner loop) are one contiguous row
+        self.Ft = np.zeros((n_actions, n_features, n_features))
+        self.F = self.Ft.transpose(0, 2, 1)  # a view
         self.b = np.zeros((n_actions, n_features))
 
     @property
@@ -76,16 +87,16 @@ class LinearModels:
         F_a += alpha_m (phi' - F_a phi) phi^T, entries clipped to [0, 1], any column whose sum
         exceeds 1 rescaled to sum 1;  b_a += alpha_m (R - b_a^T phi) phi.
         """
-        fa = self.F[a]
-        err = -(fa @ phi)
+        ft = self.Ft[a]  # (j, i)
+        err = -(phi @ ft)
         if phi_next is not None:
             err += phi_next
-        fa += np.multiply.outer(alpha_m * err, phi)
-        np.clip(fa, 0.0, 1.0, out=fa)
-        col = fa.sum(axis=0)
+        ft += np.multiply.outer(phi, alpha_m * err)
+        np.clip(ft, 0.0, 1.0, out=ft)
+        col = ft.sum(axis=1)  # column sums of F_a
         over = col > 1.0
         if np.any(over):
-            fa[:, over] /= col[over]
+            ft[over] /= col[over, None]
         ba = self.b[a]
         ba += (alpha_m * (reward - ba @ phi)) * phi
 
@@ -127,7 +138,7 @@ class DynaMG:
 
     Driven like PengQLambda: ``start_episode(phi0, rng)``, ``step(R, phi_next, rng)``,
     ``end_episode(R, phi_final, terminal)``. Actions are ints 0..A-1. ``models`` may be given
-    to share one model set (the H pair's, algorithms.md §6.5); otherwise it owns one.
+    to share one model set (the H pair's, docs/algorithms.md §6.5); otherwise it owns one.
     """
 
     def __init__(
@@ -140,6 +151,7 @@ class DynaMG:
     ) -> None:
         self.config = config if config is not None else DynaConfig()
         self.avf = LinearDiscreteAVF(n_actions, n_features)
+        self.avf.theta.fill(self.config.theta_init)
         self.learner = PengQLambda(self.avf, qlambda)
         if models is None:
             models = LinearModels(n_actions, n_features)
@@ -253,7 +265,7 @@ class DynaMG:
         from the theta before that pop (SkyAI does them one after another). Returns the
         number of pops done."""
         n_pops = self.config.n_planning if n_pops is None else n_pops
-        theta, f, b = self.avf.theta, self.models.F, self.models.b
+        theta, f, ft, b = self.avf.theta, self.models.F, self.models.Ft, self.models.b
         gamma, alpha_p, p_min = self.learner.config.gamma, self.alpha_p, self.config.p_min
         done = 0
         for _ in range(n_pops):
@@ -270,7 +282,7 @@ class DynaMG:
             if j.size == 0:
                 continue
             a = a_j[j]
-            phi_hat = f[a, :, j]  # (n, K): predicted next features from BF j under a
+            phi_hat = ft[a, j]  # (n, K): predicted next features F_a[:, j] from BF j under a
             v_hat = (phi_hat @ theta.T).max(axis=1)
             delta = b[a, j] + gamma * v_hat - theta[a, j]
             theta[a, j] += alpha_p * delta

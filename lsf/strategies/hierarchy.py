@@ -15,10 +15,16 @@ from dataclasses import dataclass
 
 @dataclass(frozen=True)
 class HSpace:
-    """A hierarchical action space: its id (as recorded, e.g. "H0") and its subtasks."""
+    """A hierarchical action space: its id (as recorded, e.g. "H0"), its subtasks and their
+    durations T_sub, set once when H is built (calibrated, docs/maze.md; empty: the task's
+    configured durations, as H spaces saved before calibration existed)."""
 
     name: str
     actions: tuple[str, ...]
+    durations: tuple[float, ...] = ()
+
+    def duration(self, h: int) -> float | None:
+        return self.durations[h] if self.durations else None
 
 
 def gen_hierarchy(

@@ -10,9 +10,11 @@ LS-scratch).
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 
 import numpy as np
 
+from lsf.config import LearnerConfig
 from lsf.learners.dyna import DynaConfig, DynaMG
 from lsf.learners.ngnet import NGnet
 from lsf.learners.qlambda import QLambdaConfig
@@ -34,6 +36,14 @@ def state_bfs(centres: np.ndarray, widths: np.ndarray) -> NGnet:
 def maze_bfs(cfg: MazeConfig) -> NGnet:
     """Dyna's 200 BFs of X_maze (5×5 positions × 8 headings, docs/maze.md §4) as an NGnet."""
     return state_bfs(*bf_layout(cfg))
+
+
+def planning_qlambda(learner: LearnerConfig, dyna: DynaConfig) -> QLambdaConfig:
+    """Peng's Q(λ) of an LS-planning module: LS-scratch's (τ0 = 2, δτ = 0.02, [D]
+    docs/algorithms.md §5), with Dyna's maze-level τ0 and δτ where it sets them."""
+    q = qlambda_config(learner)
+    return replace(q, tau0=q.tau0 if dyna.tau0 is None else dyna.tau0,
+                   tau_decay=q.tau_decay if dyna.tau_decay is None else dyna.tau_decay)
 
 
 def planning_module(
@@ -58,7 +68,7 @@ def gen_planning(
     """GEN_bhv(LS-pln, H, X, Task) for a discrete space ``u_space`` of ``actions``."""
     if any(b.ls == LS_PLANNING for b in ctx.on_pair(u_space, x_space)):
         return []
-    qcfg = qlambda_config(ctx.learner)  # τ0 = 2, δτ = 0.02 ([D] docs/algorithms.md §5)
+    qcfg = planning_qlambda(ctx.learner, dyna)
     return [Candidate(
         LS_PLANNING, None, u_space, x_space, RewardStats.zero(),
         lambda: planning_module(actions, bfs, observe_state, dyna, qcfg),
