@@ -219,3 +219,17 @@ def test_sigterm_cancels_the_ray_tasks(tmp_path: Path) -> None:
     for seed in SEEDS:
         path = tmp_path / "runs" / f"maze-s{seed}.h5"
         assert checkpoint_done(path) == episode_rows(path)[1] < 36, out
+
+
+def test_a_signal_while_the_workers_start_stops_them_too(tmp_path: Path) -> None:
+    """SIGTERM as soon as the workers exist (still importing, not ready for signals): each is
+    asked once it is ready, and stops (before its run starts, or after its first episode)."""
+    with reproduce(tmp_path, episodes=36) as r:
+        assert wait_until(lambda: len(r.look()) >= 2 or r.proc.poll() is not None,
+                          START_TIMEOUT, every=0.05), r.output()
+        os.kill(r.proc.pid, signal.SIGTERM)
+        rc = r.proc.wait(STOP_TIMEOUT)
+        out = r.output()
+        assert rc == 128 + signal.SIGTERM, out
+        assert_no_process_left(r)
+    assert all(f"s{seed} stopped" in out for seed in SEEDS), out
