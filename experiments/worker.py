@@ -107,6 +107,9 @@ def run_seed(job: Job, early: EarlyStop | None = None) -> JobResult:
             stopped = isinstance(e, KeyboardInterrupt) or type(e).__name__ == "Interrupted"
             first = (str(e).strip().splitlines() or [""])[0]
             log.write(f"# stopped: {first}\n" if stopped else traceback.format_exc())
+            done, total = getattr(e, "episodes_done", None), getattr(e, "total", None)
+            if stopped and done is not None:  # the runner's Interrupted
+                raise RunStopped(f"after episode {done}/{total}, checkpointed") from None
             raise (RunStopped if stopped else WorkerError)(
                 f"{type(e).__name__}: {first}" if first else type(e).__name__) from None
         wall = time.perf_counter() - t0
