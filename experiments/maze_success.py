@@ -50,9 +50,9 @@ def final_evaluations(evaluations: np.ndarray) -> EvaluationSuccess:
 
 def maze_success(path: Path) -> EvaluationSuccess:
     """The maze success of run file ``path`` (no evaluations table: none yet)."""
-    from experiments.runfile import open_run, table_in
+    from experiments.record import open_run
 
     with open_run(Path(path)) as f:
         if "evaluations" not in f:
             return EvaluationSuccess(None, 0, 0)
-        return final_evaluations(table_in(f, "evaluations"))
+        return final_evaluations(f["evaluations"][()])

@@ -90,12 +90,11 @@ DEFAULT_MODEL = KinematicModel((
 def fit_model(path: Path, window: int = 50) -> KinematicModel:
     """The model of the primitives of a run file: per subtask, the rates of its executions in
     the ``subtasks`` table (a maze stage), else of its task's last ``window`` episodes."""
-    from experiments.runfile import open_run, table_in  # lazy: h5py only for --from
+    from experiments.record import open_run  # lazy: h5py only for --from
 
     with open_run(path) as f:
-        tables = set(f.keys())
-        subtasks = table_in(f, "subtasks") if "subtasks" in tables else None
-        episodes = table_in(f, "episodes")
+        subtasks = f["subtasks"][()] if "subtasks" in f else None
+        episodes = f["episodes"][()]
     actions = []
     used = []
     for name in SUBTASKS:

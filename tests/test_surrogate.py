@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 import experiments.surrogate as S
 from experiments.config import preset
-from experiments.runfile import Recorder
+from experiments.record import Recorder
 from lsf_cli.main import cli
 from tasks.maze import Maze
 
