@@ -17,6 +17,9 @@ for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import importlib  # noqa: E402  (after the BLAS set-up)
 from collections.abc import Callable  # noqa: E402
+from dataclasses import dataclass  # noqa: E402
+from pathlib import Path  # noqa: E402
+from typing import Any  # noqa: E402
 
 import pytest  # noqa: E402
 
@@ -57,3 +60,36 @@ def make_sim() -> MakeSim:
 def make_module_sim() -> MakeSim:
     """As :func:`make_sim`, for module-scoped fixtures that share one simulation."""
     return _make
+
+
+@dataclass(frozen=True)
+class SmokeRun:
+    """A finished run: its config, its run file (checkpoints beside it), the agent that ran it."""
+
+    config: Any  # experiments.config.RunConfig
+    path: Path
+    agent: Any  # lsf.engine.Fusion
+
+
+@pytest.fixture(scope="session")
+def smoke_maze(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
+    """The smoke HumanoidMaze run of seed 0 (36 episodes, in this process, a checkpoint every 4
+    episodes), made once for every test that reads it. Read it, never change it: copy the files
+    (and do not drive the agent) to work on them."""
+    import experiments.runner as runner
+    from experiments.config import preset
+
+    config = preset("smoke", task="maze", seed=0)
+    out = tmp_path_factory.mktemp("smoke-maze") / "maze-s0.h5"
+    agents: list[Any] = []
+    make_agent = runner.make_agent
+
+    def keep(config: Any) -> Any:
+        agents.append(make_agent(config))
+        return agents[-1]
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(runner, "make_agent", keep)
+        path = runner.run(config, out, checkpoint_every=4, command="pytest")
+    (agent,) = agents
+    return SmokeRun(config, Path(path), agent)

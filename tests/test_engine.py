@@ -9,7 +9,6 @@ by the module) and a few smoke crawl episodes for the state-dict round trip.
 from __future__ import annotations
 
 from collections import Counter
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -180,23 +179,13 @@ def test_an_empty_pool_with_no_applicable_ls_is_an_error() -> None:
 
 
 @pytest.fixture(scope="module")
-def smoke(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Any]:
-    """One smoke HumanoidMaze run (seed 0): its tables, its config and the Fusion that ran it."""
-    config = preset("smoke", task="maze", seed=0)
-    out = tmp_path_factory.mktemp("smoke") / "maze.h5"
-    agents: list[Any] = []
-    make_agent = runner.make_agent
-
-    def keep(config: Any) -> Any:
-        agents.append(make_agent(config))
-        return agents[-1]
-
-    with pytest.MonkeyPatch.context() as mp:
-        mp.setattr(runner, "make_agent", keep)
-        path = runner.run(config, out, command="pytest")
-    (fusion,) = agents
+def smoke(smoke_maze: Any) -> dict[str, Any]:
+    """One smoke HumanoidMaze run (seed 0, the session's: tests/conftest.py): its tables, its
+    config and the Fusion that ran it."""
+    config, path, fusion = smoke_maze.config, smoke_maze.path, smoke_maze.agent
+    assert config == preset("smoke", task="maze", seed=0)
     return {
-        "config": config, "path": Path(path), "fusion": fusion,
+        "config": config, "path": path, "fusion": fusion,
         "episodes": read_table(path, "episodes"), "modules": read_table(path, "modules"),
         "selection": read_table(path, "selection"),
     }

@@ -18,6 +18,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -487,10 +488,8 @@ def test_resume_refuses_other_options(reference: tuple[Path, float], tmp_path: P
 
 
 # ----------------------------------------------------------------------------- poses
-def test_maze_records_the_last_episode_and_fig7_renders(tmp_path: Path) -> None:
-    out = tmp_path / "maze.h5"
-    res = lsf("run", "maze", "--preset", "smoke", "--seed", "0", "--out", out)
-    assert res.returncode == 0, res.stderr
+def test_maze_records_the_last_episode_and_fig7_renders(smoke_maze: Any, tmp_path: Path) -> None:
+    out = smoke_maze.path  # `lsf run maze --preset smoke --seed 0`, made once (tests/conftest.py)
     eps = read_table(out)
     last = len(eps) - 1
     assert eps["task"][last] == b"maze"
