@@ -31,8 +31,17 @@ MakeSim = Callable[..., Simulator]
 RAY_MISSING = "Ray is not installed (pip install -r requirements-ray.txt; make setup does)"
 
 
+#: Fixtures that make whole runs (the physics included) for the tests that read them: a test that
+#: uses one is an ``integration`` test.
+RUN_FIXTURES = frozenset({"smoke_maze", "smoke", "reference", "ref", "pool_runs"})
+
+
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Tests marked ``ray`` skip, with the reason, when ``import ray`` fails."""
+    """Tests that read a whole run are marked ``integration``; tests marked ``ray`` skip, with
+    the reason, when ``import ray`` fails."""
+    for item in items:
+        if RUN_FIXTURES.intersection(getattr(item, "fixturenames", ())):
+            item.add_marker(pytest.mark.integration)
     ray_items = [item for item in items if item.get_closest_marker("ray")]
     if not ray_items:
         return
