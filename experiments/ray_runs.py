@@ -35,8 +35,8 @@ def ray_module() -> Any:
     try:
         import ray
     except ImportError:
-        raise RayUnavailable("Ray is not installed: pip install '.[ray]' (or the ray pinned in "
-                             "requirements.txt)") from None
+        raise RayUnavailable("Ray is not installed: pip install -r requirements-ray.txt (the "
+                             "pinned ray; or pip install '.[ray]')") from None
     return ray
 
 
