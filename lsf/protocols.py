@@ -135,8 +135,10 @@ class PlanningTask(Protocol):
         """T_sub of subtask ``name`` [s]."""
         ...
 
-    #: whether its subtasks' modules go on learning and being re-selected (False: frozen)
-    subtasks_learn: bool
+    @property
+    def subtasks_learn(self) -> bool:
+        """Whether its subtasks' modules go on learning and being re-selected (False: frozen)."""
+        ...
 
     def calibrate(self, actions: tuple[str, ...],
                   history: dict[str, list[tuple[float, float, float]]]) -> list[Any]:
@@ -147,3 +149,14 @@ class PlanningTask(Protocol):
     def goal_reward(self, sim: Simulator) -> float:
         """The task's reward of a finished high-level action."""
         ...
+
+
+if TYPE_CHECKING:  # mypy checks that the implementations speak these protocols
+    from lsf.engine import Fusion
+    from lsf.module import DynaModule, WfDcobModule
+    from lsf.single_ls import SingleLS
+    from tasks.maze import Maze
+
+    def _conforms(fusion: Fusion, single: SingleLS, wf: WfDcobModule, dyna: DynaModule,
+                  maze: Maze) -> tuple[Agent, Agent, MotorPolicy, PlanningPolicy, PlanningTask]:
+        return fusion, single, wf, dyna, maze
