@@ -89,7 +89,8 @@ DEFAULT_MODEL = KinematicModel((
 
 def fit_model(path: Path, window: int = 50) -> KinematicModel:
     """The model of the primitives of a run file: per subtask, the rates of its executions in
-    the ``subtasks`` table (a maze stage), else of its task's last ``window`` episodes."""
+    the ``subtasks`` table (a maze stage), else of its task's last ``window`` episodes; a
+    subtask the run has neither of keeps :data:`DEFAULT_MODEL`'s (named in ``source``)."""
     from experiments.record import open_run  # lazy: h5py only for --from
 
     with open_run(path) as f:
@@ -106,8 +107,9 @@ def fit_model(path: Path, window: int = 50) -> KinematicModel:
         if rows is None:
             sel = episodes[episodes["task"].astype(str) == name]
             if sel.size == 0:
-                raise ValueError(f"{path}: no {name} episodes or subtask executions to fit; "
-                                 "give a run whose primitive stages are done, or no --from")
+                actions.append((name, DEFAULT_MODEL.action(name)))
+                used.append(f"{name}: the default (no {name} episodes)")
+                continue
             rows, kind = sel[-window:], "episodes"
         t = rows["duration"]
         v, w = episode_rates(t, rows["displacement"], rows["turn"])
@@ -115,6 +117,9 @@ def fit_model(path: Path, window: int = 50) -> KinematicModel:
         actions.append((name, ActionModel(float(np.median(v)), float(np.median(w)),
                                           float(np.std(v) * root_t), float(np.std(w) * root_t))))
         used.append(f"{name}: last {len(rows)} {kind}")
+    if all(u.endswith("episodes)") and "default" in u for u in used):
+        raise ValueError(f"{path}: no crawl or turn episodes to fit; give a run with a "
+                         "primitive stage done, or no --from")
     return KinematicModel(tuple(actions), source=f"{path} ({'; '.join(used)})")
 
 
@@ -130,8 +135,11 @@ class SurrogateSim:
 
     def __init__(self, segments: Sequence[tuple[tuple[float, float], tuple[float, float]]],
                  body_radius: float) -> None:
-        #: per wall: start point, direction and its squared length (pure Python: 5 walls)
-        self._walls = [(x1, y1, x2 - x1, y2 - y1, (x2 - x1) ** 2 + (y2 - y1) ** 2)
+        r = body_radius
+        #: per wall: its bounding box grown by the radius (a cheap test first), start point,
+        #: direction and squared length (pure Python: a handful of walls)
+        self._walls = [(min(x1, x2) - r, max(x1, x2) + r, min(y1, y2) - r, max(y1, y2) + r,
+                        x1, y1, x2 - x1, y2 - y1, (x2 - x1) ** 2 + (y2 - y1) ** 2)
                        for (x1, y1), (x2, y2) in segments]
         self.radius = body_radius
         self.time = 0.0
@@ -162,7 +170,9 @@ class SurrogateSim:
     def _hits(self, px: float, py: float) -> list[tuple[float, float, float]]:
         """(unit normal pointing to p, depth) of the walls closer to p than the body radius."""
         out = []
-        for ax, ay, dx, dy, dd in self._walls:
+        for x_lo, x_hi, y_lo, y_hi, ax, ay, dx, dy, dd in self._walls:
+            if not (x_lo < px < x_hi and y_lo < py < y_hi):
+                continue
             s = min(1.0, max(0.0, ((px - ax) * dx + (py - ay) * dy) / dd))
             nx, ny = px - (ax + s * dx), py - (ay + s * dy)
             dist = math.hypot(nx, ny)
@@ -176,10 +186,12 @@ class SurrogateSim:
         the wall is taken back, the part along it stays (sliding). Blocked if that is not
         enough (a corner)."""
         px, py = self.x + sx, self.y + sy
-        for nx, ny, depth in self._hits(px, py):
-            px, py = px + depth * nx, py + depth * ny
-        if self._hits(px, py):
-            return  # blocked
+        hits = self._hits(px, py)
+        if hits:
+            for nx, ny, depth in hits:
+                px, py = px + depth * nx, py + depth * ny
+            if self._hits(px, py):
+                return  # blocked
         self.x, self.y = px, py
 
     def advance(self, a: ActionModel, dt: float, noise: np.random.Generator) -> None:

@@ -95,6 +95,14 @@ def test_the_model_is_fitted_from_a_run_files_primitive_episodes(tmp_path: Path)
     assert model.action("turn-left").turn_rate == pytest.approx(0.2)
     assert model.action("turn-right").turn_rate == pytest.approx(-0.3)
     assert "last 3 episodes" in model.source
+    crawl_only = tmp_path / "crawl.h5"
+    with Recorder.create(crawl_only, CONFIG.to_dict()) as rec:
+        rec.append("episodes", {"episode": 0, "task": "crawl", "duration": 20.0,
+                                "displacement": 8.0, "turn": 0.0})
+    partial = S.fit_model(crawl_only)
+    assert partial.action("crawl").speed == pytest.approx(0.4)
+    assert partial.action("turn-left") == S.DEFAULT_MODEL.action("turn-left")
+    assert "turn-left: the default" in partial.source
 
 
 def test_lsf_maze_surrogate_writes_its_json_and_refuses_bad_seeds(tmp_path: Path) -> None:
