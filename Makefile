@@ -60,10 +60,11 @@ run: $(STAMP)
 reproduce-10-runs: $(STAMP)
 	$(LSF) reproduce --seeds 0-9 --jobs $(JOBS)
 
-# Python simulator vs the pure-C anchor (bench/sim_c.c, built into bench/build/): ~3-5 min.
-# Many short interleaved Python/C pairs: the host is noisy, ratios are taken pair by pair.
+# The simulator (compiled loop, and the Python loop beside it) vs the pure-C anchor
+# (bench/sim_c.c, built into bench/build/): ~8 min. Many short interleaved runs: the host is
+# noisy, ratios are taken within each repeat, and from the fastest runs.
 bench: $(STAMP)
-	$(LSF) bench sim --seconds 5 --repeats 7 --json --out bench/results/sim.json
+	$(LSF) bench sim --seconds 2 --repeats 15 --json --out bench/results/sim.json
 
 # Figs 4-7 of every run file under runs/ (PNG and PDF) into figures/
 plot: $(STAMP)

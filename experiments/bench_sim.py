@@ -386,6 +386,12 @@ def summarize(pairs: list[Pair]) -> dict:
         "python_cpu_us": med(p.python.cpu_us_per_step for p in pairs),
         "c_cpu_us": med(p.c.cpu_us_per_step for p in pairs),
         "ratio_cpu": med(p.cpu_ratio for p in pairs),
+        # the fastest run of each over the repeats: the least disturbed by a loaded host
+        "python_min_us": min(p.python.us_per_step for p in pairs),
+        "c_min_us": min(p.c.us_per_step for p in pairs),
+        "ratio_min": min(p.python.us_per_step for p in pairs) / min(p.c.us_per_step for p in pairs),
+        "ratio_cpu_min": (min(p.python.cpu_us_per_step for p in pairs)
+                          / min(p.c.cpu_us_per_step for p in pairs)),
         "pairs": [
             {"python_us": p.python.us_per_step, "c_us": p.c.us_per_step, "ratio": p.ratio,
              "python_cpu_us": p.python.cpu_us_per_step, "c_cpu_us": p.c.cpu_us_per_step,
@@ -401,6 +407,8 @@ def summarize(pairs: list[Pair]) -> dict:
             python_loop_cpu_us=med(p.python_loop.cpu_us_per_step for p in loops),
             python_loop_ratio_cpu=med(p.python_loop.cpu_us_per_step / p.c.cpu_us_per_step
                                       for p in loops),
+            python_loop_ratio_min=(min(p.python_loop.us_per_step for p in loops)
+                                   / min(p.c.us_per_step for p in loops)),
         )
         for rec, p in zip(out["pairs"], pairs, strict=True):
             if p.python_loop is not None:
@@ -491,6 +499,7 @@ def run_benchmark(
             "step_functions": list(step_functions),
             "met": bool(every) and max(r["ratio"] for r in every) <= MAX_STEP_RATIO,
             "met_cpu": bool(every) and max(r["ratio_cpu"] for r in every) <= MAX_STEP_RATIO,
+            "met_min": bool(every) and max(r["ratio_min"] for r in every) <= MAX_STEP_RATIO,
         },
     )
     return {"scenarios": results, "meta": meta}

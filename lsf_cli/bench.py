@@ -45,9 +45,11 @@ def _table(results: dict) -> list[str]:
     bar = results["meta"]["bar"]
     verdict = "met" if bar["met"] else "NOT met"
     cpu = "met" if bar["met_cpu"] else "NOT met"
+    fastest = "met" if bar.get("met_min") else "NOT met"
     lines.append(
         f"bar python/C <= {bar['max_step_ratio']} ({results['meta'].get('loop', '?')} loop, "
-        f"every scenario and step function): {verdict} (CPU time: {cpu})"
+        f"every scenario and step function): {verdict} (CPU time: {cpu}; fastest runs: "
+        f"{fastest})"
     )
     return lines
 

@@ -348,3 +348,27 @@ int lsf_loop_run(Loop *s, const double *target, int n_steps, int reward_kind, do
     if (speed > s->max_base_speed) return BASE_SPEED;
     return OK;
 }
+
+/* Simulator.update_contact_filter's low-pass: scipy.signal.lfilter(b, a, flags, axis=0, zi=zi)
+ * on the per-link floor-touch bits of n masks, with scipy's direct form II transposed in its
+ * operation order (b and a already divided by a[0], as scipy does first). zi: 2 x n_links
+ * (row-major), updated; level: each link's last output; touched: set to 1 where an output
+ * exceeded threshold. */
+void lsf_contact_filter(const double *b, const double *a, const int64_t *masks, long n,
+                        int n_links, double *zi, double threshold, double *level,
+                        uint8_t *touched) {
+    for (int k = 0; k < n_links; k++) {
+        double z0 = zi[k], z1 = zi[n_links + k], y = 0.0;
+        int hit = 0;
+        for (long t = 0; t < n; t++) {
+            double x = (double)((masks[t] >> k) & 1);
+            y = z0 + b[0] * x;
+            z0 = z1 + x * b[1] - y * a[1];
+            z1 = x * b[2] - y * a[2];
+            if (y > threshold) hit = 1;
+        }
+        zi[k] = z0, zi[n_links + k] = z1;
+        if (n > 0) level[k] = y;
+        if (hit) touched[k] = 1;
+    }
+}

@@ -44,6 +44,8 @@ _SIGNATURES = {
     "lsf_loop_run": (ctypes.c_int, [_P, _P, ctypes.c_int, ctypes.c_int, ctypes.c_double,
                                     _P, _P, _P, _P, _P, ctypes.c_int, _P]),
     "lsf_py_hypot": (ctypes.c_double, [ctypes.c_double, ctypes.c_double, ctypes.c_int]),
+    "lsf_contact_filter": (None, [_P, _P, _P, ctypes.c_long, ctypes.c_int, _P, ctypes.c_double,
+                                  _P, _P]),
 }
 
 
@@ -146,6 +148,23 @@ class Loop:
                          touch.ctypes.data + 8 * offset, s_addr + 8, timers_addr,
                          int(all_phases), s_addr + 16)
         return code, float(s[0]), float(s[1])
+
+    def contact_filter(self, b: np.ndarray, a: np.ndarray, masks: np.ndarray, zi: np.ndarray,
+                       threshold: float, level: np.ndarray, touched: np.ndarray) -> np.ndarray:
+        """scipy.signal.lfilter(b, a, bits, axis=0, zi=zi) on each link's floor-touch bits of
+        ``masks`` (b, a divided by a[0]); ``zi`` (2, n_links) updated in place, ``touched``
+        (bool, n_links) or-ed with "an output exceeded threshold"; returns the last outputs
+        (``level`` where there are no masks)."""
+        n_links = len(level)
+        out = np.array(level, dtype=np.float64)
+        b, a = np.ascontiguousarray(b, np.float64), np.ascontiguousarray(a, np.float64)
+        masks = np.ascontiguousarray(masks, np.int64)
+        assert zi.shape == (2, n_links) and zi.dtype == np.float64 and zi.flags.c_contiguous
+        assert touched.dtype == np.bool_ and touched.shape == (n_links,)
+        self._lib.lsf_contact_filter(b.ctypes.data, a.ctypes.data, masks.ctypes.data,
+                                     len(masks), n_links, zi.ctypes.data, threshold,
+                                     out.ctypes.data, touched.view(np.uint8).ctypes.data)
+        return out
 
     @property
     def contacts(self) -> int:

@@ -548,8 +548,7 @@ class Simulator:
         its level is above 0.1. Whether a link touched since :meth:`mark_contacts` is kept too.
         """
         if self._touch_n:
-            masks = self._touch_buf[: self._touch_n].copy()
-            self._touch_n = 0
+            masks = self._touch_buf[: self._touch_n]
         elif self._touch_log:
             masks = np.asarray(self._touch_log, dtype=np.int64)
             self._touch_log.clear()
@@ -560,11 +559,19 @@ class Simulator:
         if self._filter_ba is None:
             self._filter_ba = _contact_filter(self.dt)
         b, a = self._filter_ba
-        flags = ((masks[:, None] >> np.arange(self.n_links)) & 1).astype(float)
         if self._filter_zi is None:
             # reset at the episode's first step, pre-run to steady state on that step's flags
             zi0 = signal.lfilter_zi(b, a)
-            self._filter_zi = zi0[:, None] * flags[0][None, :]
+            first = ((masks[0] >> np.arange(self.n_links)) & 1).astype(float)
+            self._filter_zi = zi0[:, None] * first[None, :]
+        if self._touch_n:  # the compiled loop's masks: the same filter in C (robot/cloop.c)
+            assert self._cloop is not None
+            self._touch_n = 0
+            self.contact_level = self._cloop.contact_filter(
+                b / a[0], a / a[0], masks, self._filter_zi, CONTACT_THRESHOLD,
+                self.contact_level, self._touched_since_mark)
+            return self.contact_level
+        flags = ((masks[:, None] >> np.arange(self.n_links)) & 1).astype(float)
         y, self._filter_zi = signal.lfilter(b, a, flags, axis=0, zi=self._filter_zi)
         self.contact_level = y[-1]
         self._touched_since_mark |= (y > CONTACT_THRESHOLD).any(axis=0)

@@ -198,3 +198,30 @@ def test_build_compiles_a_fresh_library(tmp_path: object) -> None:
     out = cloop.build(Path(str(tmp_path)) / "libcloop.so", force=True)
     lib = cloop.load(out)
     assert lib.lsf_py_hypot(3.0, 4.0, cloop.HYPOT_311) == 5.0
+
+
+def test_contact_filter_matches_scipy_lfilter_bit_for_bit(lib: object) -> None:
+    from scipy import signal
+
+    from robot.sim import CONTACT_THRESHOLD, _contact_filter
+
+    sim = Simulator(SimConfig(loop="c"))
+    sim.reset("lying")
+    loop = sim._cloop
+    b, a = _contact_filter(HUMANOID.time_step)
+    rng = np.random.default_rng(5)
+    n_links = len(HUMANOID.links)
+    zi = rng.uniform(-1, 2, size=(2, n_links))
+    for n in (1, 7, 3000):
+        # runs of contact and no contact, as a robot gives, plus random flips
+        masks = np.cumsum(rng.random((n, n_links)) < 0.01, axis=0) % 2
+        masks ^= (rng.random((n, n_links)) < 0.05).astype(masks.dtype)
+        packed = (masks.astype(np.int64) << np.arange(n_links)).sum(axis=1)
+        y, zf = signal.lfilter(b, a, masks.astype(float), axis=0, zi=zi)
+        touched = np.zeros(n_links, dtype=bool)
+        z = zi.copy()
+        level = loop.contact_filter(b / a[0], a / a[0], packed, z, CONTACT_THRESHOLD,
+                                    np.zeros(n_links), touched)
+        assert np.array_equal(level, y[-1]) and np.array_equal(z, zf)
+        assert np.array_equal(touched, (y > CONTACT_THRESHOLD).any(axis=0))
+        zi = zf
