@@ -1,6 +1,6 @@
 """Every parameter of a run, with the paper's value as default, in one place.
 
-Tags as in algorithms.md: [P] paper, [S] SkyAI, [D] a design choice of ours (each [D] is also a
+Tags as in docs/algorithms.md: [P] paper, [S] SkyAI, [D] a design choice of ours (each [D] is also a
 row of the README's "Deviations" table). Presets: ``paper`` (the defaults) and ``smoke`` (short
 episodes, few of them, for tests).
 """
@@ -8,6 +8,9 @@ episodes, few of them, for tests).
 from __future__ import annotations
 
 import dataclasses
+import json
+import math
+import typing
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -139,3 +142,106 @@ def preset(name: str, task: str = "crawl", episodes: int | None = None,
     base.update(task=task, stages=stages, episodes=sum(n for _, n in stages))
     base.update(overrides)
     return RunConfig(**base)
+
+
+# ----------------------------------------------------------------------------- resume compatibility
+#: The config fields (dotted JSON paths) of checkpoint format 0, the first lsf release: a run saved
+#: then has exactly these. A field added since must have an entry in LEGACY_VALUES.
+FIELDS_V0 = frozenset("""
+task ls dof episodes seed stages physics.step_function physics.quick_iterations learner.gamma
+learner.lam learner.alpha0 learner.alpha_decay learner.alpha_min learner.alpha_form
+learner.tau0_scratch learner.tau0_transfer learner.delta_tau learner.i_r learner.wf_c learner.wf_eps
+learner.grad_max learner.abbreviation learner.abbreviation_scale fusion.f_ucb fusion.alpha_r
+fusion.n_lsbh fusion.n_lssp fusion.tau_lsd0 fusion.delta_tau_lsd fusion.sigma_th fusion.f_accel
+fusion.max_modules fusion.dof_configs tasks.start_pose tasks.max_time tasks.min_return
+tasks.fall_rule tasks.fall_penalty tasks.head_penalty tasks.crawl_reward maze.L maze.inner_walls
+maze.wall_thickness maze.wall_height maze.start maze.start_heading maze.goal maze.goal_radius
+maze.goal_reward maze.max_time maze.bf_grid maze.bf_extent maze.sigma_xy_factor maze.n_heading
+maze.sigma_h maze.subtask_durations dyna.alpha_m dyna.alpha_m_decay dyna.alpha_m_min dyna.alpha_p
+dyna.alpha_p_decay dyna.alpha_p_min dyna.p_min dyna.n_planning dyna.phi_insert_min preset
+""".split())
+
+#: For every config field added after a run may have been saved: the value that reproduces the
+#: behaviour from before the field existed. A run resumed or branched from a checkpoint that lacks
+#: the field takes this value, never the new default.
+LEGACY_VALUES: dict[str, Any] = {
+    # the maze (MAZE engineer): fixed subtask durations, no stuck rule, primitives learning,
+    # Dyna's θ starting at 0
+    "maze.calibration.rule": "fixed",
+    "maze.calibration.window": 50,
+    "maze.calibration.crawl_fraction": 0.5,
+    "maze.calibration.turn_angle": 0.25 * math.pi,
+    "maze.calibration.duration_range": [1.0, 8.0],
+    "maze.primitives": "learning",
+    "maze.stuck_rule": "none",
+    "maze.stuck_time": 30.0,
+    "maze.stuck_distance": 0.05,
+    "maze.stuck_angle": 0.35,
+    "maze.flip_z": 0.5,
+    "dyna.theta_init": 0.0,
+    "dyna.tau0": None,
+    "dyna.tau_decay": None,
+}
+
+#: Fields that the CLI sets and that must match for --resume (the rest is the run's own).
+IDENTITY_FIELDS = ("task", "ls", "dof", "seed", "preset", "physics.step_function",
+                   "physics.quick_iterations")
+
+#: Config sections that shape only the maze stage: a --branch taken before the maze may change them.
+MAZE_ONLY_SECTIONS = ("maze", "dyna")
+
+
+def leaf_paths(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+    """{dotted path: value} of a nested config dict."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        path = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            out.update(leaf_paths(v, path))
+        else:
+            out[path] = v
+    return out
+
+
+def with_legacy_values(saved: dict[str, Any]) -> dict[str, Any]:
+    """``saved`` (a config dict of any lsf release) with every field added since filled with
+    its LEGACY_VALUES entry."""
+    out = json.loads(json.dumps(saved))
+    have = leaf_paths(out)
+    for path, value in LEGACY_VALUES.items():
+        if path in have:
+            continue
+        *parents, leaf = path.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = json.loads(json.dumps(value))
+    return out
+
+
+def _tuples(v: Any) -> Any:
+    return tuple(_tuples(x) for x in v) if isinstance(v, list) else v
+
+
+def _build(cls: type, d: dict[str, Any]) -> Any:
+    hints = typing.get_type_hints(cls)
+    kwargs: dict[str, Any] = {}
+    for f in dataclasses.fields(cls):
+        if f.name not in d:
+            continue  # the class default
+        t = hints[f.name]
+        v = d[f.name]
+        kwargs[f.name] = _build(t, v) if dataclasses.is_dataclass(t) else _tuples(v)
+    return cls(**kwargs)
+
+
+def config_from_dict(d: dict[str, Any]) -> RunConfig:
+    """The RunConfig of a saved config dict (the JSON of ``RunConfig.to_dict``): fields it
+    lacks take LEGACY_VALUES, then the defaults. ValueError if it holds an unknown field."""
+    full = with_legacy_values(d)
+    known = leaf_paths(json.loads(json.dumps(RunConfig().to_dict())))
+    unknown = sorted(set(leaf_paths(full)) - set(known))
+    if unknown:
+        raise ValueError(f"the saved config has fields this lsf does not know: "
+                         f"{', '.join(unknown[:3])}; update lsf")
+    return typing.cast(RunConfig, _build(RunConfig, full))

@@ -101,10 +101,12 @@ cli.add_command(bench)
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Run file (HDF5); default runs/TASK-fusion-sSEED.h5, with --ls scratch "
                    "runs/TASK-scratch-DOFdof-sSEED.h5.")
-@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default="paper",
-              show_default=True)
-@click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default="step",
-              show_default=True, help="dWorldStep (faithful) or QuickStep (fast, different).")
+@click.option("--preset", "preset_name", type=click.Choice(PRESETS), default=None,
+              help="paper (default: every value the paper's), short or smoke; with --branch, "
+                   "the source's.")
+@click.option("--step-function", type=click.Choice(STEP_FUNCTIONS), default=None,
+              help="step = dWorldStep (default, faithful) or quick = QuickStep (fast, other "
+                   "trajectories); with --branch, the source's.")
 @click.option("--resume", is_flag=True,
               help="Continue the run in --out from its checkpoint (rebuilding the file if a kill "
                    "damaged it); start it if there is none.")
@@ -113,23 +115,37 @@ cli.add_command(bench)
               help="Episodes between checkpoints.")
 @click.option("--record-poses", "record_poses", type=int, multiple=True, metavar="EPISODE",
               help="Also record the body poses of EPISODE (Fig. 7; repeatable). The last maze "
-                   "episode is always recorded.")
+                   "episode and one of each 100 crawl or turn episodes are always recorded.")
+@click.option("--branch", "branch_from", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, metavar="FROM.h5",
+              help="Start a new run from FROM's stage snapshot at --from-episode: FROM's first "
+                   "episodes, then this run's --seed.")
+@click.option("--from-episode", type=int, default=None, metavar="N",
+              help="With --branch: the episode (a stage start, e.g. 3500) to branch at.")
 @click.option("--maze-primitives", type=click.Choice(MAZE_PRIMITIVES), default="learning",
               show_default=True,
               help="Whether crawl and turn modules go on learning and being re-selected while "
                    "they serve as maze actions (learning, the paper's) or not (frozen).")
 def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
-            preset_name: str, step_function: str, resume: bool, force: bool,
-            checkpoint_every: int, record_poses: tuple[int, ...], maze_primitives: str) -> None:
+            preset_name: str | None, step_function: str | None, resume: bool, force: bool,
+            checkpoint_every: int, record_poses: tuple[int, ...], branch_from: Path | None,
+            from_episode: int | None, maze_primitives: str) -> None:
     """Run TASK and record it to an HDF5 run file.
 
     TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
     sequence (crawl 0–1499, turn-left 1500–2499, turn-right 2500–3499, maze 3500–3999).
 
-    Ctrl-C stops after the episode in progress, checkpointed (exit 130); a second Ctrl-C
-    stops at once. Continue with the same command and --resume.
+    Ctrl-C or SIGTERM stops after the episode in progress, checkpointed (exit 130, or 143
+    for SIGTERM); a second one stops at once. Continue with the same command and --resume.
     """
-    from experiments.runner import Interrupted, Progress, RunExists, run, saved_config
+    from experiments.runner import (
+        Branch,
+        Interrupted,
+        Progress,
+        RunExists,
+        run,
+        saved_config,
+    )
 
     if task not in TASKS:
         raise UsageError(f"unknown task {task!r}; use one of: {', '.join(TASKS)}")
@@ -144,9 +160,29 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         raise UsageError(f"--episodes {episodes} must be at least 1")
     if seed < 0:
         raise UsageError(f"--seed {seed} must be a non-negative integer")
+    if (branch_from is None) != (from_episode is None):
+        raise UsageError("--branch and --from-episode go together: --branch FROM.h5 "
+                         "--from-episode N")
+    if branch_from is not None and resume:
+        raise UsageError("--branch starts a new run; to continue a branch, drop --branch and "
+                         "--from-episode and use --resume")
+    branch = None
+    if branch_from is not None:
+        assert from_episode is not None
+        source = saved_config(branch_from)
+        if source is None:
+            raise UsageError(f"--branch {branch_from}: not an lsf run with a checkpoint")
+        preset_name = preset_name or str(source.get("preset", "paper"))
+        step_function = step_function or str(source.get("physics", {}).get("step_function",
+                                                                            "step"))
+        branch = Branch(branch_from, from_episode)
+    preset_name = preset_name or "paper"
+    step_function = step_function or "step"
     dof = 3 if dof is None else dof
     tag = f"{ls}-{dof}dof" if ls != "fusion" else "fusion"
-    out = out or Path("runs") / f"{task}-{tag}-s{seed}.h5"
+    if out is None:
+        out = (branch_from.with_name(f"{branch_from.stem}-branch{from_episode}-s{seed}.h5")
+               if branch_from is not None else Path("runs") / f"{task}-{tag}-s{seed}.h5")
     if resume and episodes is None:
         saved = saved_config(out)
         if saved is not None and isinstance(saved.get("episodes"), int):
@@ -158,15 +194,17 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
             config.maze, primitives=maze_primitives))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
-    stopped = ""
+    stopped, code = "", 130
     try:
         run(config, out, resume=resume, force=force, checkpoint_every=checkpoint_every,
             command=" ".join(["lsf", *sys.argv[1:]]), progress=Progress(config.episodes),
-            record_poses=record_poses, notify=click.echo)
+            record_poses=record_poses, notify=click.echo, branch=branch)
     except Interrupted as e:
-        stopped = str(e)
+        stopped, code = str(e), e.exit_code
     except KeyboardInterrupt:  # Ctrl-C before the runner took SIGINT over
         stopped = "interrupted before the first episode"
+    except _Terminated:
+        stopped, code = "terminated before the first episode", 143
     except (RunExists, ValueError, FileNotFoundError, PermissionError) as e:
         raise UsageError(" ".join(str(e).split())) from None
     except OSError as e:
@@ -175,9 +213,18 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         raise click.ClickException(f"{out}: {e.strerror or e}") from None
     if stopped:  # outside the except clause: the traceback (and the simulator) are freed
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # exiting anyway: no traceback on Ctrl-C
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
         click.echo(f"lsf run: {stopped}", err=True)
-        sys.exit(130)
+        sys.exit(code)
     click.echo(f"wrote {out}")
+
+
+class _Terminated(Exception):  # noqa: N818
+    """SIGTERM before the runner installed its own handler (start-up)."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise _Terminated
 
 
 from lsf_cli.results import plot, show  # noqa: E402
@@ -203,7 +250,16 @@ cli.add_command(maze)
 
 
 def main() -> None:
-    cli()
+    """The console script: a signal during start-up ends it with one line, no traceback."""
+    try:
+        signal.signal(signal.SIGTERM, _terminate)
+        cli()
+    except KeyboardInterrupt:
+        click.echo("lsf: interrupted", err=True)
+        sys.exit(130)
+    except _Terminated:
+        click.echo("lsf: terminated", err=True)
+        sys.exit(143)
 
 
 if __name__ == "__main__":

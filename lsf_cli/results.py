@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING
 
@@ -50,22 +51,70 @@ def module_lines(run: Run) -> list[str]:
     return lines
 
 
+def _stages(config: dict) -> str:
+    stages = config.get("stages") or []
+    return ", ".join(f"{t} {n}" for t, n in stages) or "?"
+
+
+def _attr_json(attrs: dict, name: str) -> object:
+    raw = attrs.get(name)
+    try:
+        return json.loads(raw) if raw is not None else None
+    except (TypeError, ValueError):
+        return None
+
+
+def calibration_lines(attrs: dict) -> list[str]:
+    """The maze's calibrated subtask durations and the figures they came from."""
+    cal = _attr_json(attrs, "calibration")
+    if not cal:
+        return []
+    lines = ["calibration    (maze subtask durations, fixed for the run)"]
+    for entry in cal if isinstance(cal, list) else [cal]:
+        lines.append("  " + "  ".join(f"{k} {v:.3g}" if isinstance(v, float) else f"{k} {v}"
+                                      for k, v in sorted(entry.items())))
+    return lines
+
+
+def evaluation_lines(path: Path) -> list[str]:
+    """The final greedy evaluations of the maze and the run's maze success."""
+    from experiments.runfile import maze_success, read_table
+
+    evals = read_table(path, "evaluations")
+    if not len(evals):
+        return []
+    ok, last, goals, n = maze_success(evals)
+    return [f"maze success   {'yes' if ok else 'no'}: the goal in {goals} of the {n} greedy "
+            f"evaluations after episode {last} ({len(np.unique(evals['episode']))} "
+            "evaluation points)"]
+
+
 def summary_lines(run: Run) -> list[str]:
     """`lsf show`'s text for one run."""
+    from experiments.resume import run_status
+
     attrs = run.attrs
-    configured = run.config.get("episodes", "?")
+    config = run.config
+    configured = config.get("episodes", "?")
+    branch = _attr_json(attrs, "branch")
     lines = [
         f"run file       {run.path}",
+        f"status         {run_status(run.path)}",
         f"command        {attrs.get('command', '?')}",
+        f"preset         {config.get('preset', '?')}",
+        f"sequence       {_stages(config)}",
+        f"LS             {config.get('ls', '?')}"
+        + (f" (DoF {config.get('dof')})" if config.get("ls") == "scratch" else ""),
         f"step function  {attrs.get('step_function') or '?'}",
         f"git commit     {attrs.get('git_commit', '?')}",
-        f"seed           {run.config.get('seed', '?')}",
+        f"seed           {config.get('seed', '?')}",
         f"episodes       {len(run.episodes)} done / {configured} configured",
-        "tasks",
-        *task_lines(run),
-        "modules by LS",
-        *module_lines(run),
     ]
+    if isinstance(branch, dict):
+        lines.append(f"branched from  {branch.get('source')} at episode "
+                     f"{branch.get('from_episode')} (its seed {branch.get('source_seed')})")
+    lines += ["tasks", *task_lines(run), "modules by LS", *module_lines(run)]
+    lines += calibration_lines(attrs) + evaluation_lines(run.path)
     if run.pose_episodes:
         lines.append(f"poses          episodes {', '.join(map(str, run.pose_episodes))}")
     return lines
@@ -120,6 +169,8 @@ def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool,
 @click.command("show")
 @click.argument("run_file", metavar="F.h5", type=click.Path(dir_okay=False, path_type=Path))
 def show(run_file: Path) -> None:
-    """Summarise a run file (tasks, episodes, modules by LS, last R)."""
+    """Summarise a run file: its status (complete, interrupted, inconsistent), preset, task
+    sequence, LS, step function, tasks with their last R, modules by LS, and for the maze the
+    calibrated subtask durations and the maze success."""
     for line in summary_lines(_load(run_file)):
         click.echo(line)

@@ -28,11 +28,8 @@ from click.testing import CliRunner
 from experiments import checkpoint
 from experiments.config import preset
 from experiments.plots import write_fig7
-from experiments.record import (
-    EPISODE_DTYPE,
-    MODULE_DTYPE,
+from experiments.runfile import (
     SCHEMA,
-    SELECTION_DTYPE,
     TABLES,
     Recorder,
     open_run,
@@ -52,12 +49,15 @@ SMOKE = ["run", "crawl", "--preset", "smoke", "--seed", "0", "--checkpoint-every
 KILL_SEED = int(os.environ.get("LSF_TEST_KILL_SEED", "20261214"))
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1",
        "MKL_NUM_THREADS": "1"}
-ENV.pop(checkpoint.KILL_HOOK, None)
+KILLED_IN_CHECKPOINT = str(Path(__file__).with_name("lsf_killed_in_checkpoint.py"))
 
 
-def lsf(*args: object, env: dict[str, str] | None = None,
-        timeout: float = 180) -> subprocess.CompletedProcess[str]:
-    return subprocess.run([LSF, *map(str, args)], capture_output=True, text=True,
+def lsf(*args: object, env: dict[str, str] | None = None, timeout: float = 180,
+        kill_in_checkpoint: int = 0) -> subprocess.CompletedProcess[str]:
+    """`lsf ARGS`; ``kill_in_checkpoint=N``: SIGKILLed in the middle of its N-th checkpoint."""
+    cmd = [sys.executable, KILLED_IN_CHECKPOINT, str(kill_in_checkpoint)] \
+        if kill_in_checkpoint else [LSF]
+    return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True,
                           env={**ENV, **(env or {})}, timeout=timeout, check=False)
 
 
@@ -145,8 +145,7 @@ def test_schema_round_trip(tmp_path: Path) -> None:
         rec.add_poses(3, np.ones((4, 18, 7)), 0.1, [((0, 0), (1, 0))])
     for name, arr in rows.items():
         got = read_table(path, name)
-        assert got.dtype == {"episodes": EPISODE_DTYPE, "modules": MODULE_DTYPE,
-                             "selection": SELECTION_DTYPE}[name]
+        assert got.dtype == TABLES[name]
         assert np.array_equal(got, arr), name
     with open_run(path) as f:
         attrs = dict(f.attrs)
@@ -245,7 +244,7 @@ def test_sigkill_while_writing_a_checkpoint(reference: tuple[Path, float], tmp_p
     one at episode 4): the half-written .tmp is never taken for the checkpoint."""
     ref, _ = reference
     out = tmp_path / "c.h5"
-    res = lsf(*SMOKE, "--out", out, env={checkpoint.KILL_HOOK: str(nth)})
+    res = lsf(*SMOKE, "--out", out, kill_in_checkpoint=nth)
     assert res.returncode == -signal.SIGKILL
     assert checkpoint.tmp_path(out).exists()
     if nth == 1:
@@ -529,13 +528,13 @@ def test_sigkill_stress(tmp_path: Path, task: str) -> None:
         if res_code == 0:  # finished: compare, then start over
             assert_same_run(out, ref)
             kills.append("=ref")
-            for p in (out, checkpoint.checkpoint_path(out)):
+            for p in (out, *checkpoint.all_files(out)):
                 p.unlink()
 
     for _ in range(16 if task == "crawl" else 8):
         if rng.random() < 0.3:
             nth = rng.randint(1, 4)
-            res = lsf(*args, "--out", out, "--resume", env={checkpoint.KILL_HOOK: str(nth)})
+            res = lsf(*args, "--out", out, "--resume", kill_in_checkpoint=nth)
             kills.append(f"ckpt{nth}:{res.returncode}")
             check_if_complete(res.returncode)
             continue

@@ -1,0 +1,307 @@
+"""Checkpoint format 1 and what it promises: older checkpoints still resume, damage is caught
+(and the previous generation used), stage snapshots and branching, resume with the run's own
+config, write failures, SIGTERM. All on real smoke runs."""
+
+from __future__ import annotations
+
+import json
+import os
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from experiments import checkpoint
+from experiments.config import (
+    FIELDS_V0,
+    LEGACY_VALUES,
+    RunConfig,
+    config_from_dict,
+    leaf_paths,
+    preset,
+    with_legacy_values,
+)
+from experiments.runfile import TABLES, open_run, read_config, read_table
+from experiments.runner import Branch, Interrupted, run
+from tasks.base import TaskConfig
+from tasks.maze import MazeConfig
+
+LSF = str(Path(sys.executable).with_name("lsf"))
+ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
+MAZE = ["run", "maze", "--preset", "smoke", "--seed", "0", "--checkpoint-every", "8"]
+TIMING = ("wall_s", "ode_s")
+
+
+def lsf(*args: object, **kw: object) -> subprocess.CompletedProcess[str]:
+    return subprocess.run([LSF, *map(str, args)], capture_output=True, text=True, env=ENV,
+                          timeout=900, check=False, **kw)  # type: ignore[call-overload]
+
+
+def one_line_error(res: subprocess.CompletedProcess[str], *needles: str) -> str:
+    assert res.returncode == 2, (res.returncode, res.stdout, res.stderr)
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in res.stderr, res.stderr
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])
+    return lines[0]
+
+
+def rows(path: Path) -> dict[str, np.ndarray]:
+    with open_run(path) as f:
+        return {name: f[name][...] for name in TABLES if name in f}
+
+
+def assert_same_rows(a: np.ndarray, b: np.ndarray, name: str = "") -> None:
+    assert len(a) == len(b), (name, len(a), len(b))
+    for col in a.dtype.names:
+        if col not in TIMING:
+            assert np.array_equal(a[col], b[col]), (name, col)
+
+
+def assert_same_run(path: Path, reference: Path) -> None:
+    got, want = rows(path), rows(reference)
+    for name in want:
+        assert_same_rows(got[name], want[name], name)
+
+
+@pytest.fixture(scope="module")
+def ref(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted smoke HumanoidMaze run (36 episodes; stages at 16, 24, 32)."""
+    path = tmp_path_factory.mktemp("ref") / "ref.h5"
+    res = lsf(*MAZE, "--out", path)
+    assert res.returncode == 0, res.stderr
+    return path
+
+
+def start_from(ref: Path, snapshot: int, dst: Path) -> Path:
+    """A copy of ``ref`` whose newest checkpoint is its snapshot at ``snapshot``."""
+    shutil.copyfile(ref, dst)
+    shutil.copyfile(checkpoint.snapshot_path(ref, snapshot), checkpoint.checkpoint_path(dst))
+    return dst
+
+
+def flip_byte_in(path: Path, dataset: str) -> None:
+    """Flip one byte inside ``dataset``'s stored data, in the file's raw bytes."""
+    with h5py.File(path, "r") as f:
+        ds = f[dataset]
+        offset = ds.id.get_offset()
+        assert offset is not None, "contiguous dataset expected"
+    with open(path, "r+b") as fh:
+        fh.seek(offset + 3)
+        b = fh.read(1)
+        fh.seek(offset + 3)
+        fh.write(bytes([b[0] ^ 0x5A]))
+
+
+def module_array(path: Path) -> str:
+    with h5py.File(path, "r") as f:
+        names: list[str] = []
+        f["arrays"].visititems(lambda n, o: names.append(n)
+                               if isinstance(o, h5py.Dataset) and o.size > 16 else None)
+    theta = [n for n in names if n.endswith("theta")]
+    return "arrays/" + (theta or names)[0]
+
+
+# ----------------------------------------------------------------------------- files
+def test_snapshots_and_generations_are_kept(ref: Path) -> None:
+    assert sorted(checkpoint.snapshots(ref)) == [16, 24, 32]  # the stage starts
+    assert checkpoint.read(ref).episodes_done == 36
+    with h5py.File(checkpoint.previous_path(ref), "r") as f:
+        assert int(f.attrs["episodes_done"]) == 32 and int(f.attrs["format"]) == 1
+    assert not checkpoint.tmp_path(ref).exists()
+    for ep, path in checkpoint.snapshots(ref).items():
+        c = checkpoint.read_snapshot(ref, ep)
+        assert c.episodes_done == ep and c.path == path and not c.notice
+        assert [str(t) for t in np.unique(c.tables["episodes"]["task"])]
+
+
+def test_unversioned_checkpoint_of_an_older_release_resumes(ref: Path, tmp_path: Path) -> None:
+    """Format 0: a checkpoint written by this code with its version and checksums stripped,
+    as the first release wrote them: it resumes, says it could not be verified, and the run
+    ends bit-identical to the uninterrupted one."""
+    out = start_from(ref, 24, tmp_path / "old.h5")
+    with h5py.File(checkpoint.checkpoint_path(out), "r+") as f:
+        del f.attrs["format"], f.attrs["digests"]
+    res = lsf(*MAZE, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert "format 0" in res.stdout and "could not be verified" in res.stdout
+    assert "at episode 24/36" in res.stdout
+    assert_same_run(out, ref)
+
+
+def test_checkpoint_of_a_newer_release_is_refused_by_version(ref: Path, tmp_path: Path) -> None:
+    out = start_from(ref, 24, tmp_path / "new.h5")
+    with h5py.File(checkpoint.checkpoint_path(out), "r+") as f:
+        f.attrs["format"] = 99
+    before = out.read_bytes()
+    one_line_error(lsf(*MAZE, "--out", out, "--resume"), "newer lsf", "format 99", "update")
+    assert out.read_bytes() == before
+
+
+def test_flipped_byte_in_a_module_array_falls_back_to_the_previous_generation(
+        ref: Path, tmp_path: Path) -> None:
+    out = start_from(ref, 24, tmp_path / "flip.h5")
+    shutil.copyfile(checkpoint.snapshot_path(ref, 16), checkpoint.previous_path(out))
+    name = module_array(checkpoint.checkpoint_path(out))
+    flip_byte_in(checkpoint.checkpoint_path(out), name)
+    with pytest.raises(checkpoint.CheckpointError, match="checksum mismatch"):
+        checkpoint._read_file(checkpoint.checkpoint_path(out))
+    res = lsf(*MAZE, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert "checksum mismatch in " + name in res.stdout
+    assert "previous generation" in res.stdout and "at episode 16/36" in res.stdout
+    assert_same_run(out, ref)
+
+
+def test_damaged_metadata_without_a_fallback_is_refused_by_name(ref: Path,
+                                                                tmp_path: Path) -> None:
+    out = start_from(ref, 24, tmp_path / "meta.h5")
+    path = checkpoint.checkpoint_path(out)
+    with h5py.File(path, "r+") as f:
+        meta = json.loads(f.attrs["meta"])
+        meta["rng"]["state"]["state"] += 1  # one changed number in the RNG state
+        f.attrs["meta"] = json.dumps(meta, sort_keys=True)
+    before = out.read_bytes()
+    one_line_error(lsf(*MAZE, "--out", out, "--resume"), "checksum mismatch in attrs/meta",
+                   "--force")
+    assert out.read_bytes() == before
+
+
+# ----------------------------------------------------------------------------- branching
+def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Path) -> None:
+    a, b, c = (tmp_path / f"{n}.h5" for n in "abc")
+    for out, seed in ((a, 5), (b, 5), (c, 6)):
+        res = lsf(*MAZE[:4], "--branch", ref, "--from-episode", 32, "--seed", seed,
+                  "--out", out)
+        assert res.returncode == 0, res.stderr
+        assert "branching" in res.stdout
+    source, got = read_table(ref), read_table(a)
+    assert_same_rows(got[:32], source[:32], "first 32 episodes")
+    assert_same_run(b, a)  # same source, episode and seed: identical
+    other = read_table(c)
+    assert not all(np.array_equal(got[k][32:], other[k][32:])
+                   for k in ("displacement", "turn", "module"))  # another seed, another run
+    with open_run(a) as f:
+        provenance = json.loads(f.attrs["branch"])
+    assert provenance["source"] == str(ref) and provenance["from_episode"] == 32
+    assert provenance["seed"] == 5 and provenance["source_seed"] == 0
+    assert read_config(a)["seed"] == 5
+    assert (read_table(a, "modules")[:1] == read_table(ref, "modules")[:1]).all()
+
+
+def test_branch_refusals(ref: Path, tmp_path: Path) -> None:
+    out = tmp_path / "x.h5"
+    one_line_error(lsf(*MAZE[:4], "--branch", ref, "--from-episode", 30, "--out", out),
+                   "no snapshot at episode 30", "16, 24, 32")
+    one_line_error(lsf(*MAZE[:4], "--branch", ref, "--from-episode", 32,
+                       "--step-function", "quick", "--out", out),
+                   "physics.step_function", "first 32 episodes")
+    one_line_error(lsf(*MAZE[:4], "--branch", ref, "--out", out), "--from-episode")
+    assert not out.exists() and not checkpoint.exists(out)
+
+
+def test_a_branch_may_change_what_only_later_stages_use(ref: Path, tmp_path: Path) -> None:
+    """Maze options may differ for a branch taken at or before the maze's start; options
+    that shaped the first episodes may not."""
+    maze = MazeConfig(max_time=1.5, subtask_durations=(
+        ("crawl", 0.3), ("turn-left", 0.3), ("turn-right", 0.3)))
+    config = preset("smoke", task="maze", seed=3, maze=maze)
+    out = run(config, tmp_path / "m.h5", branch=Branch(ref, 24), command="pytest")
+    assert read_config(out)["maze"]["max_time"] == 1.5
+    assert_same_rows(read_table(out)[:24], read_table(ref)[:24])
+    other = preset("smoke", task="maze", seed=3, tasks=TaskConfig(max_time=0.4))
+    with pytest.raises(ValueError, match="tasks.max_time"):
+        run(other, tmp_path / "t.h5", branch=Branch(ref, 24), command="pytest")
+
+
+# ----------------------------------------------------------------------------- configs
+def test_every_field_added_since_format_0_has_a_legacy_value() -> None:
+    now = set(leaf_paths(json.loads(json.dumps(RunConfig().to_dict()))))
+    added = now - FIELDS_V0
+    assert added <= set(LEGACY_VALUES), sorted(added - set(LEGACY_VALUES))
+    assert not FIELDS_V0 - now, "a format-0 field disappeared: old runs would not resume"
+    old = {k: v for k, v in json.loads(json.dumps(RunConfig().to_dict())).items()}
+    filled = leaf_paths(with_legacy_values(old))
+    for path, value in LEGACY_VALUES.items():
+        if path not in leaf_paths(old):
+            assert filled[path] == json.loads(json.dumps(value))
+    assert config_from_dict(json.loads(json.dumps(RunConfig().to_dict()))) == RunConfig()
+
+
+def test_resume_keeps_the_runs_own_values(tmp_path: Path) -> None:
+    """A run made with a non-default value resumes with it, whatever the request says, and
+    ends as the uninterrupted run with that value."""
+    mine = TaskConfig(max_time=0.4)
+    full = preset("smoke", task="crawl", tasks=mine)
+    ref = run(full, tmp_path / "ref.h5", command="pytest")
+    out = run(preset("smoke", task="crawl", episodes=4, tasks=mine), tmp_path / "o.h5",
+              command="pytest")
+    notes: list[str] = []
+    run(preset("smoke", task="crawl"), out, resume=True, notify=notes.append, command="pytest")
+    assert any("keeping the run's own values" in n and "tasks.max_time 0.4" in n for n in notes)
+    assert read_config(out)["tasks"]["max_time"] == 0.4
+    assert_same_run(out, ref)
+
+
+# ----------------------------------------------------------------------------- faults
+def _limit_file_size(limit: int) -> None:
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # a write past the limit fails with EFBIG
+    resource.setrlimit(resource.RLIMIT_FSIZE, (limit, limit))
+
+
+def test_a_failed_write_stops_the_run_cleanly_and_resume_recovers(ref: Path,
+                                                                   tmp_path: Path) -> None:
+    """RLIMIT_FSIZE (no privileges needed) below the size the checkpoints reach: one line,
+    exit 2, no temporary file, the last complete checkpoint kept; resume completes the run
+    bit-identically."""
+    limit = os.path.getsize(checkpoint.snapshot_path(ref, 24))
+    out = tmp_path / "full.h5"
+    res = subprocess.run([LSF, *MAZE, "--out", str(out)], capture_output=True, text=True,
+                         env=ENV, timeout=900, check=False,
+                         preexec_fn=lambda: _limit_file_size(limit))
+    one_line_error(res, "cannot write", "--resume")
+    assert not checkpoint.tmp_path(out).exists()
+    done = checkpoint.read(out).episodes_done
+    assert 0 < done < 36
+    show = lsf("show", out)
+    assert show.returncode == 0 and "interrupted" in show.stdout, show.stdout
+    res = lsf(*MAZE, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert_same_run(out, ref)
+
+
+def test_sigterm_checkpoints_and_exits_143(ref: Path, tmp_path: Path) -> None:
+    out = tmp_path / "term.h5"
+    proc = subprocess.Popen([LSF, *MAZE, "--out", str(out)], env=ENV, text=True,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline:
+        time.sleep(0.3)
+        try:
+            if len(read_table(out)) >= 3:
+                break
+        except Exception:  # noqa: BLE001  (not written yet)
+            continue
+    proc.send_signal(signal.SIGTERM)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 143, err
+    assert "Traceback" not in err and "SIGTERM" in err
+    done = checkpoint.read(out).episodes_done
+    assert done == len(read_table(out)) >= 3
+    res = lsf(*MAZE, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert_same_run(out, ref)
+
+
+def test_interrupted_is_picklable_with_its_signal() -> None:
+    import pickle
+
+    e = pickle.loads(pickle.dumps(Interrupted(Path("r.h5"), 3, 8, signal.SIGTERM)))
+    assert (e.episodes_done, e.total, e.exit_code) == (3, 8, 143)
