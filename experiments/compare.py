@@ -3,9 +3,10 @@
 :func:`run_agents` runs every (agent, seed) pair of a task with one preset, step function and
 episode budget into ``OUT/<task>-<agent>-s<seed>.h5`` (agent ``fusion`` or ``scratch-<d>dof``)
 through the run pool of ``lsf reproduce`` (experiments.pool, or Ray): resumable the same way
-(finished runs are skipped, the others continue from their checkpoints). :func:`summarise`
-reads the run files (refusing a mix of step functions, presets, tasks or budgets) and gives,
-per agent, over its seeds:
+(finished runs are skipped, the others continue from their checkpoints). :func:`load_curves`
+reads the run files, refusing a mix as `lsf plot` does (experiments.runsets.check_comparable)
+and runs whose configs differ in anything but the agent and the seed (e.g. the budget);
+:func:`summarise` gives, per agent, over its seeds:
 
 - ``final_R_mean``: the mean over seeds of each seed's mean R over its last ``final`` (100)
   episodes; ``final_R_ci95``: a 95 % confidence interval of it across seeds, a percentile
@@ -268,6 +269,14 @@ def load_curves(paths: dict[str, Sequence[Path]]) -> tuple[list[Curves], dict[st
     """Each agent's R curves and the configuration the runs share; CompareError (one line) for
     an unreadable file, a run that is not finished, or runs that differ in anything but the
     agent and the seed (step function, preset, task, budget, any parameter)."""
+    from experiments.runsets import MixedRuns, check_comparable
+
+    try:  # other step functions, presets or tasks, or one run twice: as `lsf plot` refuses
+        check_comparable([p for files in paths.values() for p in files])
+    except MixedRuns as e:
+        raise CompareError(f"mixed runs: {e}".replace(", or add --allow-mixed", "")) from None
+    except (OSError, ValueError):
+        pass  # an unreadable file: its one-line error below
     shared: dict[str, Any] | None = None
     first: Path | None = None
     curves = []

@@ -5,7 +5,8 @@ views of the robot, drawn from its recorded poses (``poses/ep<N>`` of a run file
 float32, every 0.1 s of simulated time) with the outlines of Fig. 7 (experiments.plots): a side
 view (x–z, seen from −y, following the robot) and a top view (x–y, the whole path, the base's
 trace so far, the maze's walls if any); left limbs light blue, right ones orange. The title
-carries the episode, its task, its return and R from the episodes table; each frame its time.
+carries the task, the episode (counted from 1 as the console does, and its index in the run
+file, which ``--episode`` takes), its return and R from the episodes table; each frame its time.
 Frames play in real time (10 per second of episode time, the recording's rate); ``fps`` below
 that skips frames.
 """
@@ -143,8 +144,8 @@ def _figure(poses: PoseRecord, info: EpisodeInfo, frames: np.ndarray) -> tuple[F
     fig.subplots_adjust(left=0.07, right=0.98, bottom=0.13, top=0.84, wspace=0.25)
     side = fig.add_subplot(1, 2, 1)
     top = fig.add_subplot(1, 2, 2)
-    fig.suptitle(f"episode {info.episode} ({info.task}): return {info.ret:+.2f}, "
-                 f"R {info.R:+.3f}", fontsize="medium")
+    fig.suptitle(f"{info.task}, episode {info.episode + 1} (index {info.episode}): return "
+                 f"{info.ret:+.2f}, R {info.R:+.3f}", fontsize="medium")
     side.set(xlabel="x − x_base(t) [m]", ylabel="z [m]", title="side view (following the base)",
              xlim=(-SIDE_HALF_WIDTH, SIDE_HALF_WIDTH), ylim=SIDE_HEIGHT)
     side.set_aspect("equal", adjustable="box")

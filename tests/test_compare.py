@@ -115,8 +115,10 @@ def test_mixed_and_unfinished_runs_are_refused(tmp_path: Path) -> None:
     curves, shared = load_curves({"scratch:3": [a], "fusion": [b]})  # agents and seeds differ
     assert shared["physics"] == {"step_function": "quick"}
     c = _fake_run(tmp_path / "c.h5", 2, np.ones(5), step_function="step")
-    with pytest.raises(CompareError, match=r"mixed runs: .*c\.h5 .* physics.step_function"):
+    with pytest.raises(CompareError, match=r"mixed runs: .*c\.h5 differ in step function"):
         load_curves({"scratch:3": [a, c]})
+    with pytest.raises(CompareError, match="are the same file"):
+        load_curves({"scratch:3": [a], "fusion": [a]})
     d = _fake_run(tmp_path / "d.h5", 3, np.ones(5), episodes=9)
     with pytest.raises(CompareError, match="mixed runs"):  # another budget
         load_curves({"scratch:3": [a, d]})
