@@ -38,7 +38,7 @@ from matplotlib.figure import Figure
 
 from experiments.config import PRESETS, PhysicsConfig, RunConfig, preset
 from experiments.jobs import Job, JobResult, RunStopped, WorkerError, check_same_run, is_finished
-from experiments.record import RecordError, read_config, read_table
+from experiments.runfile import RecordError, read_config, read_table
 from robot.dof import DOF_CONFIGS
 
 Echo = Callable[[str], None]

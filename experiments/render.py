@@ -32,7 +32,7 @@ from experiments.plots import (
     load_poses,
     load_run,
 )
-from experiments.record import PoseRecord, RecordError
+from experiments.runfile import PoseRecord, RecordError
 from robot.model import HUMANOID, Model
 
 FORMATS = (".gif", ".mp4")

@@ -25,7 +25,7 @@ from experiments.compare import (
     parse_agents,
     summarise,
 )
-from experiments.record import Recorder, read_table
+from experiments.runfile import Recorder, read_table
 from lsf_cli.main import cli
 
 
