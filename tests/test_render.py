@@ -127,3 +127,21 @@ def test_cli_render_and_its_errors(tmp_path, frames) -> None:
 def test_render_mp4(tmp_path, frames) -> None:
     out = render_episode(_run_file(tmp_path / "run.h5", frames, "float32"), tmp_path / "e.mp4")
     assert out.stat().st_size > 1000
+
+
+@pytest.mark.integration
+def test_render_an_lsf_run_file(tmp_path) -> None:
+    """End to end: `lsf run` records the poses (float32, as it does by default now), `lsf render`
+    animates them."""
+    run = tmp_path / "smoke.h5"
+    runner = CliRunner()
+    res = runner.invoke(cli, ["run", "crawl", "--preset", "smoke", "--ls", "scratch", "--dof",
+                              "3", "--episodes", "2", "--record-poses", "1", "--out", str(run)])
+    assert res.exit_code == 0, res.output
+    with h5py.File(run) as f:
+        assert f["poses/ep1"].dtype == np.float32
+        n = f["poses/ep1"].shape[0]
+    res = runner.invoke(cli, ["render", str(run), "--episode", "1", "--out",
+                              str(tmp_path / "ep1.gif")])
+    assert res.exit_code == 0, res.output
+    assert Image.open(tmp_path / "ep1.gif").n_frames == n
