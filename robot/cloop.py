@@ -101,8 +101,10 @@ def library() -> ctypes.CDLL | None:
         try:
             _CACHE["lib"] = load(build())
         except (CLoopError, OSError) as e:
-            warnings.warn(f"compiled physics loop unavailable, using the Python loop: {e}",
-                          RuntimeWarning, stacklevel=2)
+            # one line (no source line): "robot/cloop.c:0: RuntimeWarning: ..."
+            warnings.warn_explicit(
+                f"compiled physics loop unavailable, using the Python loop: {e}",
+                RuntimeWarning, "robot/cloop.c", 0)
             _CACHE["lib"] = None
     return _CACHE["lib"]
 
