@@ -225,3 +225,22 @@ def test_contact_filter_matches_scipy_lfilter_bit_for_bit(lib: object) -> None:
         assert np.array_equal(level, y[-1]) and np.array_equal(z, zf)
         assert np.array_equal(touched, (y > CONTACT_THRESHOLD).any(axis=0))
         zi = zf
+
+
+def test_walls_are_bit_identical(lib: object) -> None:
+    """Robot-wall contacts (the maze) go through the same near callback on both loops."""
+    wall = ((0.0, 0.12, 0.1, 0.6, 0.02, 0.2, 0.0),)  # a box right beside the lying robot
+    targets = bs.scenario_targets("flailing", 80, seed=2)
+    out = {}
+    for loop in ("python", "c"):
+        sim = Simulator(SimConfig(loop=loop))
+        sim.reset("lying", walls=wall)
+        for row in targets:
+            sim.step_control(row, HUMANOID.steps_per_control)
+        out[loop] = _finish(sim)
+    free = Simulator(SimConfig(loop="c"))
+    free.reset("lying")
+    for row in targets:
+        free.step_control(row, HUMANOID.steps_per_control)
+    assert out["python"] == out["c"]
+    assert out["c"][0] != bs.body_state(free)  # the wall changed the motion
