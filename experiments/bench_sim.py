@@ -2,9 +2,10 @@
 
 Three scenarios of per-control-step PD targets (pure functions of a seed), both step functions.
 The C driver (bench/sim_c.c, compiled on demand into bench/build/) reads the same model text
-(:func:`robot.model.export_text`), the same link poses (:func:`robot.sim.forward_kinematics`) and
-the same targets, and runs the same per-physics-step order; its final state must equal the Python
-simulator's bit for bit, which proves that both simulate the same model. The simulator runs with
+(:func:`robot.model.export_text`), the same link poses
+(:func:`robot.kinematics.forward_kinematics`) and the same targets, and runs the same
+per-physics-step order; its final state must equal the Python simulator's bit for bit, which
+proves that both simulate the same model. The simulator runs with
 its default, compiled loop (robot/cloop.c: ``python_us``, ``ratio``) and with the Python loop
 (``python_loop_us``, ``python_loop_ratio``); the three runs of one repeat are interleaved (order
 rotated) and ratios are taken within the repeat (the host is noisy); medians are reported.
@@ -30,8 +31,9 @@ from pathlib import Path
 
 import numpy as np
 
+from robot.kinematics import forward_kinematics, rot_to_quat
 from robot.model import HUMANOID, Model, export_text
-from robot.sim import SimConfig, Simulator, forward_kinematics, rot_to_quat
+from robot.sim import SimConfig, Simulator
 
 REPO = Path(__file__).resolve().parents[1]
 C_SOURCE = REPO / "bench" / "sim_c.c"

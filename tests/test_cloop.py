@@ -203,12 +203,12 @@ def test_build_compiles_a_fresh_library(tmp_path: object) -> None:
 def test_contact_filter_matches_scipy_lfilter_bit_for_bit(lib: object) -> None:
     from scipy import signal
 
-    from robot.sim import CONTACT_THRESHOLD, _contact_filter
+    from robot.contact import CONTACT_THRESHOLD, filter_coefficients
 
     sim = Simulator(SimConfig(loop="c"))
     sim.reset("lying")
     loop = sim._cloop
-    b, a = _contact_filter(HUMANOID.time_step)
+    b, a = filter_coefficients(HUMANOID.time_step)
     rng = np.random.default_rng(5)
     n_links = len(HUMANOID.links)
     zi = rng.uniform(-1, 2, size=(2, n_links))

@@ -30,14 +30,8 @@ from hypothesis import strategies as st
 from lsf_cli.main import cli
 from robot.dof import FREEING_DIRECTIONS, all_configs, dof_config, freeing
 from robot.model import BASE, HEAD, HUMANOID, Pose
-from robot.sim import (
-    PARAM_FUDGE_FACTOR,
-    PARAM_HI_STOP,
-    PARAM_LO_STOP,
-    SimConfig,
-    SimulationDiverged,
-    Simulator,
-)
+from robot.sim import SimConfig, SimulationDiverged, Simulator
+from robot.world import PARAM_FUDGE_FACTOR, PARAM_HI_STOP, PARAM_LO_STOP
 
 MakeSim = Callable[..., Simulator]
 M = HUMANOID
