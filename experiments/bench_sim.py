@@ -14,155 +14,37 @@ rotated) and ratios are taken within the repeat (the host is noisy); medians are
 from __future__ import annotations
 
 import gc
-import json
 import os
-import platform
-import shlex
-import shutil
 import statistics
-import subprocess
-import sys
 import tempfile
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from datetime import UTC, datetime
 from pathlib import Path
 
 import numpy as np
 
-from robot.kinematics import forward_kinematics, rot_to_quat
-from robot.model import HUMANOID, Model, export_text
+from experiments.bench_c import (
+    REPO,
+    RunResult,
+    c_command,
+    compile_c,
+    run_c,
+    write_inputs,
+)
+from experiments.bench_meta import metadata
+from experiments.bench_scenarios import SCENARIOS, scenario_targets
+from robot.model import HUMANOID, Model
 from robot.sim import SimConfig, Simulator
 
-REPO = Path(__file__).resolve().parents[1]
-C_SOURCE = REPO / "bench" / "sim_c.c"
-C_BINARY = REPO / "bench" / "build" / "sim_c"
-CFLAGS = ("-O2", "-ffp-contract=off")
 DEFAULT_OUT = REPO / "bench" / "results" / "sim.json"
 
-SCENARIOS = ("lying", "flailing", "crawling")
 STEP_FUNCTIONS = ("step", "quick")
 #: The bar: the simulator (compiled loop) / C, on every scenario and both step functions.
 MAX_STEP_RATIO = 1.10
 
-FLAIL_PERIOD = 0.1  # s between random targets
-FLAIL_SHRINK = 0.2  # targets uniform within the joint limits shrunk by 20 %
-FLAIL_UNLIMITED = 1.0  # rad: range of the unlimited ankles
-CRAWL_HOLD = (0.25, 0.5)  # s per posture, uniform
-
-# Two hand-made crawling-like postures: changes from the lying pose, {joint index: angle}.
-# "tuck": arms pulled back under the shoulders, knees drawn up under the belly;
-# "reach": arms stretched forward, legs stretched back.
-CRAWL_TUCK = {1: 1.4, 4: 1.4, 3: 1.0, 6: 1.0, 8: 1.2, 13: 1.2, 9: -2.0, 14: -2.0, 10: 0.8, 15: 0.8}
-CRAWL_REACH = {
-    1: 2.8, 4: 2.8, 3: 0.1, 6: 0.1, 8: -0.3, 13: -0.3, 9: -0.2, 14: -0.2, 10: 0.1, 15: 0.1,
-}
-
-
-class BenchError(RuntimeError):
-    """The benchmark cannot run (compiler, C driver); one line naming the problem."""
-
-
-# ----------------------------------------------------------------------------- scenarios
-def _lying_q(model: Model) -> np.ndarray:
-    return np.array(model.pose("lying").q, dtype=float)
-
-
-def cubic(q0: np.ndarray, q_trg: np.ndarray, n: int) -> np.ndarray:
-    """(n, d) samples of q_trg + (q0 - q_trg)(1 - t/T)^3 at t = 0, T/n, ..., (n-1)T/n."""
-    s = (1.0 - np.arange(n) / n) ** 3
-    return q_trg[None, :] + (q0 - q_trg)[None, :] * s[:, None]
-
-
-def _segments(
-    q0: np.ndarray, goals: Sequence[np.ndarray], lengths: Sequence[int], n: int
-) -> np.ndarray:
-    """Cubic transitions from q0 through ``goals``, ``lengths`` control steps each; n rows."""
-    rows, q = [], q0
-    for goal, k in zip(goals, lengths, strict=True):
-        rows.append(cubic(q, goal, k))
-        q = goal
-    return np.concatenate(rows)[:n]
-
-
-def flail_range(model: Model) -> tuple[np.ndarray, np.ndarray]:
-    """Per joint (lo, hi) of the random flailing targets."""
-    lo, hi = [], []
-    for j in model.joints:
-        if j.lo is None:
-            lo.append(-FLAIL_UNLIMITED)
-            hi.append(FLAIL_UNLIMITED)
-        else:
-            margin = 0.5 * FLAIL_SHRINK * (j.hi - j.lo)
-            lo.append(j.lo + margin)
-            hi.append(j.hi - margin)
-    return np.array(lo), np.array(hi)
-
-
-def lying_targets(n_control: int, seed: int, model: Model = HUMANOID) -> np.ndarray:
-    """PD holds the lying pose."""
-    del seed
-    return np.tile(_lying_q(model), (n_control, 1))
-
-
-def flailing_targets(n_control: int, seed: int, model: Model = HUMANOID) -> np.ndarray:
-    """From the lying pose, a new uniform random target every 0.1 s, reached by a cubic."""
-    rng = np.random.default_rng(seed)
-    k = round(FLAIL_PERIOD / model.control_step)
-    n_seg = -(-n_control // k)
-    lo, hi = flail_range(model)
-    goals = [rng.uniform(lo, hi) for _ in range(n_seg)]
-    return _segments(_lying_q(model), goals, [k] * n_seg, n_control)
-
-
-def crawl_postures(model: Model = HUMANOID) -> tuple[np.ndarray, np.ndarray]:
-    tuck, reach = _lying_q(model), _lying_q(model)
-    for i, v in CRAWL_TUCK.items():
-        tuck[i] = v
-    for i, v in CRAWL_REACH.items():
-        reach[i] = v
-    return tuck, reach
-
-
-def crawling_targets(n_control: int, seed: int, model: Model = HUMANOID) -> np.ndarray:
-    """From the lying pose, tuck and reach alternately, each held 0.25-0.5 s, cubic transitions."""
-    rng = np.random.default_rng(seed)
-    postures = crawl_postures(model)
-    goals, lengths, total = [], [], 0
-    while total < n_control:
-        k = max(1, round(rng.uniform(*CRAWL_HOLD) / model.control_step))
-        goals.append(postures[len(goals) % 2])
-        lengths.append(k)
-        total += k
-    return _segments(_lying_q(model), goals, lengths, n_control)
-
-
-GENERATORS: dict[str, Callable[[int, int, Model], np.ndarray]] = {
-    "lying": lying_targets,
-    "flailing": flailing_targets,
-    "crawling": crawling_targets,
-}
-
-
-def scenario_targets(name: str, n_control: int, seed: int, model: Model = HUMANOID) -> np.ndarray:
-    """(n_control, 17) float64 PD targets of scenario ``name``."""
-    if name not in GENERATORS:
-        raise ValueError(f"unknown scenario {name!r}; use one of: {', '.join(SCENARIOS)}")
-    return np.ascontiguousarray(GENERATORS[name](n_control, seed, model), dtype=np.float64)
-
 
 # ----------------------------------------------------------------------------- runs
-@dataclass(frozen=True)
-class RunResult:
-    us_per_step: float  # wall clock
-    cpu_us_per_step: float  # this thread's CPU time: unaffected by waiting for a core
-    contacts_per_step: float  # over the timed steps
-    steps: int  # timed physics steps
-    contacts: int  # contact points over all steps, warm-up included
-    state: list[list[float]]  # per body: position (3), quaternion (4), lin. vel (3), ang. vel (3)
-
-
 def body_state(sim: Simulator) -> list[list[float]]:
     return [
         [*b.getPosition(), *b.getQuaternion(), *b.getLinearVel(), *b.getAngularVel()]
@@ -203,133 +85,6 @@ def run_python(
         sim.contact_points,
         body_state(sim),
     )
-
-
-def pose_text(model: Model = HUMANOID) -> str:
-    """Per pose, every link's world position and quaternion exactly as Simulator.reset sets them."""
-    out = []
-    for pose in model.poses:
-        out.append(f"pose {pose.name} {len(model.links)}")
-        for p, r in forward_kinematics(model, pose):
-            vals = [float(c) for c in p] + list(rot_to_quat(r))
-            out.append(" ".join(map(repr, vals)))
-    return "\n".join(out) + "\n"
-
-
-@dataclass(frozen=True)
-class Inputs:
-    """The files the C driver reads."""
-
-    model_txt: Path
-    poses_txt: Path
-    targets: dict[str, Path]
-
-
-def write_inputs(
-    directory: Path, scenarios: dict[str, np.ndarray], model: Model = HUMANOID
-) -> Inputs:
-    model_txt, poses_txt = directory / "model.txt", directory / "poses.txt"
-    model_txt.write_text(export_text(model))
-    poses_txt.write_text(pose_text(model))
-    paths = {}
-    for name, targets in scenarios.items():
-        paths[name] = directory / f"{name}.f64"
-        targets.astype(np.float64).tofile(paths[name])
-    return Inputs(model_txt, poses_txt, paths)
-
-
-def c_command(
-    binary: Path, inputs: Inputs, scenario: str, step_function: str, warmup: int,
-    quick_iterations: int = 20, pose: str = "lying", model: Model = HUMANOID,
-) -> list[str]:
-    return [
-        str(binary), str(inputs.model_txt), str(inputs.poses_txt), str(inputs.targets[scenario]),
-        pose, step_function, str(quick_iterations), str(warmup), str(model.steps_per_control),
-    ]
-
-
-def run_c(command: list[str]) -> RunResult:
-    proc = subprocess.run(command, capture_output=True, text=True)
-    if proc.returncode != 0:
-        detail = (proc.stderr.strip().splitlines() or [f"exit code {proc.returncode}"])[-1]
-        raise BenchError(f"C driver failed: {detail}")
-    out = json.loads(proc.stdout)
-    state = [b["pos"] + b["quat"] + b["vel"] + b["avel"] for b in out["bodies"]]
-    return RunResult(
-        out["us_per_step"], out["cpu_us_per_step"], out["contacts_per_step"], out["steps"],
-        out["contacts"], state,
-    )
-
-
-# ----------------------------------------------------------------------------- compiling
-def _pkg_config(flag: str) -> list[str] | None:
-    if shutil.which("pkg-config") is None:
-        return None
-    proc = subprocess.run(["pkg-config", flag, "ode"], capture_output=True, text=True)
-    return shlex.split(proc.stdout) if proc.returncode == 0 else None
-
-
-def compile_command(output: Path, source: Path = C_SOURCE) -> list[str]:
-    cflags = _pkg_config("--cflags") or []
-    libs = _pkg_config("--libs") or ["-lode"]
-    return ["gcc", *CFLAGS, *cflags, str(source), "-o", str(output), *libs, "-lm"]
-
-
-def compile_c(binary: Path = C_BINARY, source: Path = C_SOURCE, force: bool = False) -> Path:
-    """Compile the C driver if missing or older than its source; return the binary's path."""
-    if not force and binary.exists() and binary.stat().st_mtime >= source.stat().st_mtime:
-        return binary
-    if shutil.which("gcc") is None:
-        raise BenchError("gcc not found; install it (make system) to build bench/sim_c.c")
-    binary.parent.mkdir(parents=True, exist_ok=True)
-    tmp = binary.with_name(f".{binary.name}.{os.getpid()}")
-    proc = subprocess.run(compile_command(tmp, source), capture_output=True, text=True)
-    if proc.returncode != 0:
-        first = (proc.stderr.strip().splitlines() or ["unknown error"])[0]
-        raise BenchError(f"cannot compile {source.name} (is libode-dev installed?): {first}")
-    os.replace(tmp, binary)  # atomic: concurrent runs never see a half-written binary
-    return binary
-
-
-# ----------------------------------------------------------------------------- benchmark
-def _cmd_output(cmd: list[str]) -> str | None:
-    if shutil.which(cmd[0]) is None:
-        return None
-    env = {**os.environ, "GIT_OPTIONAL_LOCKS": "0"}  # read-only: no index refresh
-    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=REPO, env=env)
-    return proc.stdout.strip() if proc.returncode == 0 else None
-
-
-def _cpu_model() -> str | None:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return None
-
-
-def metadata(command: str | None) -> dict:
-    gcc = _cmd_output(["gcc", "--version"])
-    status = _cmd_output(["git", "status", "--porcelain", "--untracked-files=no"])
-    return {
-        "command": command if command is not None else shlex.join(sys.argv),
-        "date": datetime.now(UTC).isoformat(timespec="seconds"),
-        "git_commit": _cmd_output(["git", "rev-parse", "HEAD"]),
-        "git_dirty": None if status is None else bool(status),
-        "ode_version": _cmd_output(["pkg-config", "--modversion", "ode"]),
-        "pyode_version": _cmd_output(["dpkg-query", "-W", "-f=${Version}", "python3-pyode"]),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "gcc": gcc.splitlines()[0] if gcc else None,
-        "c_compile": shlex.join(compile_command(C_BINARY)),
-        "nproc": os.cpu_count(),
-        "cpu_affinity": len(os.sched_getaffinity(0)),
-        "cpu_model": _cpu_model(),
-        "machine": platform.machine(),
-        "loadavg_start": list(os.getloadavg()),
-    }
 
 
 @dataclass(frozen=True)

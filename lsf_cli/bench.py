@@ -87,7 +87,9 @@ def bench_sim(
         raise BenchCliError(f"--repeats {repeats} must be at least 1")
     if warmup < 0:
         raise BenchCliError(f"--warmup {warmup:g} must be >= 0")
-    from experiments.bench_sim import SCENARIOS, BenchError, run_benchmark
+    from experiments.bench_c import BenchError
+    from experiments.bench_scenarios import SCENARIOS
+    from experiments.bench_sim import run_benchmark
 
     def progress(line: str) -> None:
         click.echo(line, err=True)
@@ -121,7 +123,7 @@ def bench_sim(
 def bench_learn(run_file: Path, window: int, out: Path | None) -> None:
     """Summarise a learning run (single-LS agent) as JSON plus a learning-curve PNG."""
     from experiments.bench_learn import plot_curve, summarize
-    from experiments.record import RecordError
+    from experiments.runfile import RecordError
 
     if window < 1:
         raise BenchCliError(f"--window {window} must be at least 1")
@@ -147,7 +149,7 @@ def bench_learn(run_file: Path, window: int, out: Path | None) -> None:
 def bench_fusion(fusion_file: Path, baseline_file: Path, window: int, out: Path | None) -> None:
     """Compare a fusion run with a single-LS baseline run of the same length and step function."""
     from experiments.bench_learn import compare_fusion, plot_fusion
-    from experiments.record import RecordError
+    from experiments.runfile import RecordError
 
     try:
         summary = compare_fusion(fusion_file, baseline_file, window)

@@ -9,7 +9,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
+from experiments import bench_scenarios
 from experiments import bench_sim as bs
+from experiments.bench_c import Inputs
 from lsf_cli.main import cli
 from robot.model import HUMANOID
 
@@ -24,7 +26,7 @@ def binary(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 
 @pytest.fixture(scope="module")
-def inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, np.ndarray], bs.Inputs]:
+def inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, np.ndarray], Inputs]:
     targets = {s: bs.scenario_targets(s, N_CONTROL, seed=3) for s in bs.SCENARIOS}
     return targets, bs.write_inputs(tmp_path_factory.mktemp("inputs"), targets)
 
@@ -32,7 +34,7 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> tuple[dict[str, np.ndarr
 @pytest.mark.parametrize("step_function", bs.STEP_FUNCTIONS)
 @pytest.mark.parametrize("scenario", bs.SCENARIOS)
 def test_c_driver_state_is_bit_identical_to_python(
-    binary: Path, inputs: tuple[dict[str, np.ndarray], bs.Inputs], scenario: str,
+    binary: Path, inputs: tuple[dict[str, np.ndarray], Inputs], scenario: str,
     step_function: str,
 ) -> None:
     targets, files = inputs
@@ -51,7 +53,7 @@ def test_quickstep_is_reproducible_within_one_process() -> None:
 
 
 def test_scenarios_are_pure_functions_of_the_seed_within_the_limits() -> None:
-    lo, hi = bs.flail_range(HUMANOID)
+    lo, hi = bench_scenarios.flail_range(HUMANOID)
     lying = np.array(HUMANOID.pose("lying").q)
     for name in bs.SCENARIOS:
         a = bs.scenario_targets(name, 300, seed=7)
@@ -62,7 +64,7 @@ def test_scenarios_are_pure_functions_of_the_seed_within_the_limits() -> None:
     assert not np.array_equal(flail, bs.scenario_targets("flailing", 300, seed=8))
     assert np.all(flail >= np.minimum(lo, lying) - 1e-12)
     assert np.all(flail <= np.maximum(hi, lying) + 1e-12)
-    for posture in bs.crawl_postures():
+    for posture in bench_scenarios.crawl_postures():
         for j, q in zip(HUMANOID.joints, posture, strict=True):
             assert j.lo is None or j.lo <= q <= j.hi
 
