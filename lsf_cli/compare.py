@@ -47,15 +47,10 @@ def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
 
     Resumable: rerun the same command after a stop; finished runs are skipped, the others
     continue from their checkpoints."""
-    from experiments.compare import (
-        CompareError,
-        RunsIncomplete,
-        load_curves,
-        parse_agents,
-        run_agents,
-        summarise,
-        write_outputs,
-    )
+    from experiments.compare import CompareError, RunsIncomplete, parse_agents, run_agents
+    from experiments.compare_curves import load_curves
+    from experiments.compare_report import write_outputs
+    from experiments.compare_stats import summarise
     from experiments.ray_runs import RayUnavailable
     from experiments.runner import RunExists
     from lsf_cli.reproduce import parse_seeds

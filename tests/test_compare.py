@@ -11,18 +11,14 @@ import pytest
 from click.testing import CliRunner
 from scipy import stats
 
-from experiments.compare import (
-    Agent,
-    AgentJob,
-    CompareError,
-    Curves,
+from experiments.compare import Agent, AgentJob, CompareError, parse_agents
+from experiments.compare_curves import Curves, load_curves
+from experiments.compare_stats import (
     bootstrap_ci,
     episodes_to,
     iqm,
-    load_curves,
     mean_ci,
     moving_mean,
-    parse_agents,
     summarise,
 )
 from experiments.runfile import Recorder, read_table
