@@ -39,10 +39,11 @@ class PhysicsConfig:
 
 
 #: Dyna-MG at the maze level: [D] docs/maze.md (PostActionPS; chosen with the maze surrogate on
-#: seeds 100-119, bench/results/maze-surrogate.json): p 5 pops per action, α_p 0.5, P_min 0.1,
-#: α_m 0.5, θ starting at 3 (optimistic: the untried is tried first); τ as LS-scratch's (τ0 2,
-#: δτ 0.02). Before: p 20, α_p 0.1, α_m 0.1, θ 0 (docs/algorithms.md §5's maze2d-like values).
-MAZE_DYNA = DynaConfig(n_planning=5, alpha_p=0.5, p_min=0.1, alpha_m=0.5, theta_init=3.0)
+#: seeds 100-119, bench/results/maze-surrogate.json): p 20 pops per action, α_p 0.5, P_min 0.1,
+#: α_m 0.5, θ starting at 10 (optimistic, the goal reward: the untried is tried first), maze-level
+#: τ0 0.2 (δτ 0.02; optimism explores). Before: p 20, α_p 0.1, α_m 0.1, θ 0, τ0 2.
+MAZE_DYNA = DynaConfig(n_planning=20, alpha_p=0.5, p_min=0.1, alpha_m=0.5, theta_init=10.0,
+                       tau0=0.2)
 
 
 TASKS = ("crawl", "turn-left", "turn-right", "maze")

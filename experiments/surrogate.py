@@ -91,7 +91,7 @@ def fit_model(path: Path, window: int = 50) -> KinematicModel:
     """The model of the primitives of a run file: per subtask, the rates of its executions in
     the ``subtasks`` table (a maze stage), else of its task's last ``window`` episodes; a
     subtask the run has neither of keeps :data:`DEFAULT_MODEL`'s (named in ``source``)."""
-    from experiments.record import open_run  # lazy: h5py only for --from
+    from experiments.runfile import open_run  # lazy: h5py only for --from
 
     with open_run(path) as f:
         subtasks = f["subtasks"][()] if "subtasks" in f else None
@@ -298,12 +298,21 @@ def summarize(runs: list[dict[str, Any]], episodes: int) -> dict[str, Any]:
     ``episodes``) and the share of seeds whose final greedy evaluations succeeded."""
     fg = [r["first_goal"] if r["first_goal"] is not None else math.inf for r in runs]
     med = float(np.median(fg))
+    points = [e["episode"] for e in runs[0]["evaluations"]] if runs else []
+    by_episode = {str(p): float(np.mean([r["evaluations"][k]["goals"] >= 2 for r in runs]))
+                  for k, p in enumerate(points)}
+    first_ok = [next((e["episode"] for e in r["evaluations"] if e["goals"] >= 2), math.inf)
+                for r in runs]
+    med_ok = float(np.median(first_ok)) if runs else math.inf
     return {
         "first_goal_median": med if math.isfinite(med) else None,
         "first_goal": [r["first_goal"] for r in runs],
         "never_reached": sum(r["first_goal"] is None for r in runs),
         "final_eval_success": float(np.mean([r["final_eval_success"] for r in runs])),
         "final_eval_goals": [r["final_eval_goals"] for r in runs],
+        #: share of seeds whose greedy evaluations reach the goal in >= 2 of 3, per point
+        "eval_success_by_episode": by_episode,
+        "first_eval_success_median": med_ok if math.isfinite(med_ok) else None,
         "goal_rate_mean": float(np.mean([r["goal_rate"] for r in runs])),
         "runs": runs,
     }

@@ -39,9 +39,9 @@ class MazeConfig:
     goal: tuple[float, float] = (0.5, 0.5)  # × L
     goal_radius: float = 0.2  # × L
     goal_reward: float = 10.0  # [P]
-    #: [s] time-out (bootstraps, A9); [D] 120 s, chosen with the surrogate (was 300 s): ~4x
+    #: [s] time-out (bootstraps, A9); [D] 60 s, chosen with the surrogate (was 300 s): ~2x
     #: the time of a good path, so exploring episodes cost less robot time
-    max_time: float = 120.0
+    max_time: float = 60.0
     bf_grid: int = 5  # 5×5 position centres ...
     bf_extent: float = 0.8  # ... on [-0.8L, 0.8L]^2
     sigma_xy_factor: float = 0.4  # σ_xy = 0.4 × spacing

@@ -474,23 +474,23 @@ def test_dyna_chooses_the_next_action_after_planning() -> None:
     assert np.any(dyna.models.F > 0) and len(dyna.queue) > 0
 
 
-def test_dyna_reaches_the_maze_goal_sooner_than_plain_qlambda_on_the_real_maze() -> None:
+def test_dyna_learns_the_real_maze_sooner_than_plain_qlambda() -> None:
     """The real maze configuration (MazeConfig, LS-planning's Dyna-MG and Q(λ), the calibrated
-    durations) on the surrogate's default kinematic model: Dyna-MG reaches the goal for the
-    first time in at most 0.7x the episodes of the same module without planning (seeds of
-    the tuning set, docs/maze.md; never within the budget counts as budget + 1)."""
+    durations) on the surrogate's default kinematic model, seeds of the tuning set
+    (docs/maze.md): after 40 episodes Dyna-MG's greedy evaluations reach the goal more often
+    than those of the same module without planning, in 2 of 3 evaluations for most seeds."""
     from experiments.config import preset
     from experiments.surrogate import DEFAULT_MODEL, SurrogateSettings, run_seed
 
     config = preset("paper", task="maze")
-    settings = SurrogateSettings(episodes=25, eval_every=25, n_eval=1)
+    settings = SurrogateSettings(episodes=40, eval_every=40, n_eval=3)
 
-    def first_goals(learner: str) -> list[int]:
-        runs = [run_seed(config, DEFAULT_MODEL, learner, s, settings) for s in (100, 101, 102)]
-        return [r["first_goal"] or settings.episodes + 1 for r in runs]
+    def goals(learner: str) -> list[int]:
+        return [run_seed(config, DEFAULT_MODEL, learner, s, settings)["final_eval_goals"]
+                for s in (100, 101, 102)]
 
-    dyna, plain = first_goals("dyna"), first_goals("qlambda")
-    assert np.median(dyna) <= 0.7 * np.median(plain), (dyna, plain)
+    dyna, plain = goals("dyna"), goals("qlambda")
+    assert sum(dyna) > sum(plain) and sum(g >= 2 for g in dyna) >= 2, (dyna, plain)
 
 
 def test_dyna_state_dict_round_trip_gives_identical_behaviour(tmp_path: Path) -> None:
