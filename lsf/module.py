@@ -3,21 +3,22 @@
 A WF-DCOB module (paper §3, [1]) lives on a command space Ũ_d and state space X_d: its features
 are an NGnet over x = C_X x_w, its actions u = (g, q_trg) come from wire-fitting, it learns with
 Peng's Q(λ), and its actions run on the robot through the DCOB executor (lsf.executor). A
-Dyna module (LS-planning) chooses subtasks. A :class:`BehaviorModule` holds either as its policy.
+Dyna module (LS-planning, lsf.dyna_module) chooses subtasks. A :class:`BehaviorModule` holds
+either as its policy; an episode's result is lsf.episode's.
 """
 
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from lsf.dyna_module import DynaModule
+from lsf.episode import EpisodeResult, Odometer
 from lsf.executor import execute
-from lsf.learners.dyna import DynaMG
 from lsf.learners.ngnet import NGnet
 from lsf.learners.qlambda import PengQLambda, QLambdaConfig
 from lsf.learners.wirefitting import WireFitting
@@ -29,52 +30,8 @@ from tasks.base import Task
 
 log = logging.getLogger(__name__)
 
-
-@dataclass(frozen=True)
-class EpisodeResult:
-    ret: float  # Σ r
-    R: float  # Σ r / T (paper §2.2)
-    duration: float  # T [s]
-    actions: int
-    steps: int  # physics steps
-    displacement: float  # base displacement along the start heading [m]
-    turn: float  # heading change [rad] (unwrapped over actions)
-    diverged: bool = False
-    goal: bool = False
-
-
-class Odometer:
-    """Displacement along the start heading and the (unwrapped) heading change of an episode."""
-
-    def __init__(self, sim: Simulator) -> None:
-        self.sim = sim
-        self.t0, self.steps0 = sim.time, sim.physics_steps
-        self.p0, _ = sim.base_pose()
-        self.psi0 = self.psi = sim.heading()
-        self.turn = 0.0
-
-    def update(self) -> None:
-        """At every action boundary: accumulate the heading change."""
-        psi = self.sim.heading()
-        self.turn += math.remainder(psi - self.psi, 2 * math.pi)
-        self.psi = psi
-
-    def result(self, task: Task, actions: int, diverged: bool, goal: bool) -> EpisodeResult:
-        sim = self.sim
-        p1, _ = sim.base_pose()
-        forward = np.array([math.cos(self.psi0), math.sin(self.psi0)])
-        t = sim.time - self.t0
-        return EpisodeResult(
-            ret=task.sum_r,
-            R=task.sum_r / t if t > 0 else 0.0,  # paper §2.2
-            duration=t,
-            actions=actions,
-            steps=sim.physics_steps - self.steps0,
-            displacement=float((p1 - self.p0)[:2] @ forward),
-            turn=self.turn,
-            diverged=diverged,
-            goal=goal,
-        )
+# DynaModule and EpisodeResult are imported from here too (lsf/engine.py, lsf/strategies/).
+__all__ = ["BehaviorModule", "DynaModule", "EpisodeResult", "WfDcobModule"]
 
 
 @dataclass
@@ -246,97 +203,6 @@ class WfDcobModule:
         bfs = NGnet.from_state_dict({k[4:]: v for k, v in state.items() if k.startswith("bfs/")})
         return cls(dof_config(int(state["dof"])), bfs, learner, bool(state["abbreviation"]),
                    float(state["abbreviation_scale"]))
-
-
-@dataclass
-class DynaModule:
-    """Dyna-MG with Q(λ) on a discrete action space H of subtasks (LS-planning, paper §3.4).
-
-    Its features are an NGnet over the task's own state (the maze: x, y, cos ψ, sin ψ); its
-    action h runs subtask ``actions[h]`` through ``execute`` (LS-hierarchy, paper §3.5), which the
-    engine supplies, and its reward is the task's reward over that high-level action.
-    """
-
-    bfs: NGnet
-    dyna: DynaMG
-    actions: tuple[str, ...]
-    observe_state: Callable[[Simulator], np.ndarray]
-
-    def observe(self, sim: Simulator) -> np.ndarray:
-        return self.bfs.features(self.observe_state(sim))
-
-    def run_episode(
-        self,
-        sim: Simulator,
-        task: Task,
-        rng: np.random.Generator,
-        execute: Callable[[Simulator, int, np.random.Generator], EpisodeResult],
-        learn: bool = True,
-    ) -> EpisodeResult:
-        """One episode: choose h, run the subtask, learn from the task's reward, repeat."""
-        task.start(sim)
-        odo = Odometer(sim)
-        phi = self.observe(sim)
-        dyna = self.dyna
-        h = dyna.start_episode(phi, rng)
-        n_actions = 0
-        diverged = goal = False
-        while True:
-            sub = execute(sim, h, rng)
-            n_actions += 1
-            if sub.diverged:
-                dyna.abort_episode()
-                diverged = True
-                break
-            r = task.goal_reward(sim)
-            phi = self.observe(sim)
-            odo.update()
-            over, goal = task.done(sim)
-            if over:
-                if learn:
-                    dyna.end_episode(r, phi, terminal=goal, duration=sub.duration)
-                else:
-                    dyna.abort_episode()
-                break
-            h = dyna.step(r, phi, rng, duration=sub.duration) if learn else dyna.select(phi, rng)
-        return odo.result(task, n_actions, diverged, goal)
-
-    def evaluate_episode(
-        self,
-        sim: Simulator,
-        task: Task,
-        rng: np.random.Generator,
-        execute: Callable[[Simulator, int, np.random.Generator], EpisodeResult],
-    ) -> EpisodeResult:
-        """One greedy episode (argmax_h Q, ties by ``rng``) with no call to the learner: nothing
-        of the module changes (greedy evaluations, docs/maze.md)."""
-        task.start(sim)
-        odo = Odometer(sim)
-        phi = self.observe(sim)
-        avf = self.dyna.avf
-        n_actions = 0
-        diverged = goal = False
-        while True:
-            sub = execute(sim, avf.choose(phi, 0.0, rng), rng)
-            n_actions += 1
-            if sub.diverged:
-                diverged = True
-                break
-            task.goal_reward(sim)
-            phi = self.observe(sim)
-            odo.update()
-            over, goal = task.done(sim)
-            if over:
-                break
-        return odo.result(task, n_actions, diverged, goal)
-
-    def state_dict(self) -> dict[str, np.ndarray]:
-        out: dict[str, Any] = {f"dyna/{k}": v for k, v in self.dyna.state_dict().items()}
-        out.update({f"bfs/{k}": v for k, v in self.bfs.state_dict().items()})
-        return out
-
-    def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        self.dyna.load_state_dict({k[5:]: v for k, v in state.items() if k.startswith("dyna/")})
 
 
 @dataclass

@@ -24,7 +24,7 @@ from robot.sim import Simulator
 from tasks.base import Task
 
 if TYPE_CHECKING:
-    from lsf.module import EpisodeResult
+    from lsf.episode import EpisodeResult
 
 Row = dict[str, Any]
 #: action h of H from the robot's current state: a sub-episode of subtask ``actions[h]``
@@ -152,8 +152,9 @@ class PlanningTask(Protocol):
 
 
 if TYPE_CHECKING:  # mypy checks that the implementations speak these protocols
+    from lsf.dyna_module import DynaModule
     from lsf.engine import Fusion
-    from lsf.module import DynaModule, WfDcobModule
+    from lsf.module import WfDcobModule
     from lsf.single_ls import SingleLS
     from tasks.maze import Maze
 

@@ -14,8 +14,9 @@ import numpy as np
 import pytest
 
 from experiments.config import FusionConfig, LearnerConfig
+from lsf.dyna_module import DynaModule
 from lsf.learners.dyna import DynaConfig
-from lsf.module import DynaModule, WfDcobModule
+from lsf.module import WfDcobModule
 from lsf.stats import RewardStats
 from lsf.strategies.accel import accelerate, gen_accel
 from lsf.strategies.base import (
