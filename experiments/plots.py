@@ -40,7 +40,7 @@ from experiments.curves import (
     scratch_mask,
     task_segments,
 )
-from experiments.record import PoseRecord, RecordError, open_run, poses_in
+from experiments.runfile import PoseRecord, RecordError, open_run, poses_in
 from experiments.runsets import (
     MixedRuns,
     RunId,
@@ -50,24 +50,12 @@ from experiments.runsets import (
     run_id,
     seed_labels,
 )
-from experiments.topview import (
-    GIF_FPS,
-    SNAPSHOT_FPS,
-    body_outlines,
-    convex_hull,
-    frame_indices,
-    have_pillow,
-    link_outline,
-    make_fig7,
-    quat_matrix,
-    write_gif,
-)
+from experiments.topview import have_pillow, link_outline, make_fig7, write_gif
 
-__all__ = ["FIGURES", "GIF_FPS", "SNAPSHOT_FPS", "MixedRuns", "Run", "body_outlines",
-           "check_comparable", "convex_hull", "frame_indices", "have_pillow", "link_outline",
-           "load_poses", "load_run", "make_fig4", "make_fig5", "make_fig6", "make_fig7",
-           "bootstrap_band", "mean_return", "plot_runs", "quat_matrix", "return_matrix",
-           "save_figure", "scratch_mask", "task_segments", "write_fig7", "write_gif"]
+__all__ = ["FIGURES", "MixedRuns", "Run", "bootstrap_band", "check_comparable", "have_pillow",
+           "link_outline", "load_poses", "load_run", "make_fig4", "make_fig5", "make_fig6",
+           "make_fig7", "mean_return", "plot_runs", "return_matrix", "save_figure",
+           "scratch_mask", "task_segments", "write_fig7"]
 
 FIGURES = ("4", "5", "6", "7")
 MAX_RUNS_FIG4 = 5  # the paper's Fig. 4 shows the first five runs, ex0 … ex4

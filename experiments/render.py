@@ -25,14 +25,9 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.collections import LineCollection, PolyCollection
 from matplotlib.figure import Figure
 
-from experiments.plots import (
-    body_outlines,
-    frame_indices,
-    have_pillow,
-    load_poses,
-    load_run,
-)
+from experiments.plots import load_poses, load_run
 from experiments.runfile import PoseRecord, RecordError
+from experiments.topview import body_outlines, frame_indices, have_pillow
 from robot.model import HUMANOID, Model
 
 FORMATS = (".gif", ".mp4")

@@ -11,9 +11,9 @@ import pytest
 from click.testing import CliRunner
 from PIL import Image
 
-from experiments.plots import body_outlines
 from experiments.render import load_episode, render_episode, render_frames, side_frame
 from experiments.runfile import Recorder
+from experiments.topview import body_outlines
 from lsf_cli.main import cli
 from robot.model import HUMANOID
 from robot.sim import Simulator
