@@ -32,16 +32,15 @@ from typing import Any
 
 import numpy as np
 
-from experiments.bench_sim import metadata
+from experiments.bench_meta import metadata
+from experiments.bench_profile import SHARES, Profile
 from experiments.config import RunConfig, preset
-from lsf.module import EpisodeResult
-from robot import cloop
-from robot.sim import Simulator, StepReward
+from lsf.episode import EpisodeResult
+from robot.sim import Simulator
 
 EPISODES = ("crawl-scratch-3dof", "crawl-freed-16dof", "maze-planning")
 STEP_FUNCTIONS = ("step", "quick")
 LOOPS = ("python", "c")
-SHARES = ("world_step", "collide", "pd", "reward", "learner", "record", "other")
 SUBTASKS = ("crawl", "turn-left", "turn-right")
 WARMUP_SECONDS = 0.5  # a short episode of each kind first, untimed
 
@@ -94,130 +93,11 @@ def _episode_fn(name: str, cfg: RunConfig) -> Callable[[Simulator, np.random.Gen
     raise ValueError(f"unknown episode {name!r}; use one of: {', '.join(EPISODES)}")
 
 
-# ----------------------------------------------------------------------------- timing
-def _python_loop_profiled(sim: Simulator, q_target: Sequence[float], n_steps: int,
-                          on_step: Callable[[], None] | None, t: dict[str, float],
-                          all_phases: bool) -> None:
-    """Simulator.step_control's Python loop (the same operations) with each phase's thread CPU
-    time added to ``t``, or only the world step's."""
-    if isinstance(on_step, StepReward):
-        on_step = on_step.python
-    pd = sim.model.pd
-    kp, kd, tau_max = pd.kp, pd.kd, pd.tau_max
-    loop = tuple((i, angle, rate, add, float(x)) for i, ((angle, rate, add), x)
-                 in enumerate(zip(sim._pd_loop, q_target, strict=True)))
-    collide, near = sim._space_collide, sim._near
-    step, empty = sim._world_step, sim._group_empty
-    dt, log, taus, counters = sim.dt, sim._touch_log, sim._taus, sim._counters
-    clock, cpu = time.perf_counter, time.thread_time
-    ode_s = 0.0
-    t0 = t1 = t4 = t5 = 0.0
-    for _ in range(n_steps):
-        if all_phases:
-            t0 = cpu()
-        counters[1] = 0
-        collide(None, near)
-        if all_phases:
-            t1 = cpu()
-        for i, angle, angle_rate, add_torque, target in loop:
-            tau = kp * (target - angle()) - kd * angle_rate()
-            if tau > tau_max:
-                tau = tau_max
-            elif tau < -tau_max:
-                tau = -tau_max
-            add_torque(tau)
-            taus[i] = tau
-        t2 = cpu()
-        w0 = clock()
-        step(dt)
-        ode_s += clock() - w0
-        t3 = cpu()
-        empty()
-        log.append(counters[1])
-        if all_phases:
-            t4 = cpu()
-        if on_step is not None:
-            on_step()
-        t["world_step"] += t3 - t2
-        if all_phases:
-            t5 = cpu()
-            t["collide"] += (t1 - t0) + (t4 - t3)
-            t["pd"] += t2 - t1
-            t["reward"] += t5 - t4
-    sim.physics_steps += n_steps
-    sim.time = sim.physics_steps * dt
-    sim.ode_seconds += ode_s
-    if len(log) > 100_000:
-        sim.update_contact_filter()
-    sim._check_divergence()
-
-
-class Profile:
-    """Times one episode on ``sim`` (thread CPU time) by wrapping its methods on the instance
-    for the episode. ``detailed``: every phase; else the world step only (two clock reads per
-    physics step: the least perturbed figure of the time outside the world step)."""
-
-    def __init__(self, sim: Simulator, detailed: bool) -> None:
-        self.sim, self.detailed = sim, detailed
-        self.t = dict.fromkeys((*SHARES, "in_step_control"), 0.0)
-        sim.profile = np.zeros(len(cloop.PROFILE_SLOTS))  # filled by the compiled loop
-        sim.profile_all = detailed
-
-    def __enter__(self) -> Profile:
-        sim, t, clock = self.sim, self.t, time.thread_time
-        step, update, rebuild = (type(sim).step_control, type(sim).update_contact_filter,
-                                 type(sim).reset)
-        python_loop, detailed = sim.config.loop == "python", self.detailed
-
-        def step_control(q: Any, n: int, on_step: Any = None) -> None:
-            t0 = clock()
-            if python_loop or sim.loop == "python":
-                _python_loop_profiled(sim, q, n, on_step, t, detailed)
-            else:
-                step(sim, q, n, on_step)
-            t["in_step_control"] += clock() - t0
-
-        def update_contact_filter() -> np.ndarray:
-            t0 = clock()
-            out = update(sim)
-            t["other"] += clock() - t0
-            return out
-
-        def reset(*args: Any, **kw: Any) -> None:
-            t0 = clock()
-            rebuild(sim, *args, **kw)
-            t["other"] += clock() - t0
-
-        sim.step_control = step_control  # type: ignore[method-assign]
-        sim.update_contact_filter = update_contact_filter  # type: ignore[method-assign]
-        sim.reset = reset  # type: ignore[method-assign]
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for name in ("step_control", "update_contact_filter", "reset"):
-            vars(self.sim).pop(name, None)
-
-    def split(self, total: float) -> dict[str, float]:
-        """CPU seconds per share; ``total`` = the episode's CPU time (recording excluded)."""
-        t, sim = dict(self.t), self.sim
-        inside = t.pop("in_step_control")  # inside Simulator.step_control
-        if sim.loop == "c":
-            assert sim.profile is not None
-            p = dict(zip(cloop.PROFILE_SLOTS, sim.profile.tolist(), strict=True))
-            t["world_step"], t["pd"], t["reward"] = p["world_step"], p["pd"], p["reward"]
-            t["collide"] = p["collide"] + p["empty"]
-        in_loop = t["world_step"] + t["collide"] + t["pd"] + t["reward"]
-        t["learner"] = total - inside - t["other"]  # the agent, between physics calls
-        t["other"] += inside - in_loop  # plus the loop's own overhead
-        return t
-
-
+# ----------------------------------------------------------------------------- recording
 def _record_seconds(row: dict[str, Any], directory: Path, cfg: RunConfig) -> float:
     """Append one episode row to a run file and flush it, as the runner does per episode."""
-    try:
-        from experiments.runfile import Recorder
-    except ImportError:  # before experiments/record.py became experiments/runfile.py
-        from experiments.record import Recorder  # type: ignore[no-redef]
+    from experiments.runfile import Recorder
+
     path = directory / "profile.h5"
     path.unlink(missing_ok=True)
     rec = Recorder.create(path, cfg.to_dict(), command="lsf bench episode")
