@@ -7,8 +7,7 @@ callback, thanks to category/collide bits), the explicit PD torque on every join
 that loop give the same results bit for bit: the compiled one (robot/cloop.c, the default,
 ``SimConfig(loop="c")``; its glue is robot/compiled.py) and the Python one (``loop="python"``,
 the reference, used with a one-line warning where the library cannot be built or loaded).
-The world itself is built by robot/world.py, the contact filter is robot/contact.py and the
-pose kinematics robot/kinematics.py.
+robot/world.py builds the world, robot/contact.py filters contacts, robot/kinematics.py poses.
 """
 
 from __future__ import annotations
@@ -28,8 +27,7 @@ from robot.model import BASE, Pose
 from robot.simconfig import STEP_FUNCTIONS, SimConfig, SimulationDiverged, StepReward
 from robot.world import World, build_world, near_callback, reseed_ode
 
-# Also imported from here: the pose helpers (tasks/maze.py, tests/test_maze.py) and
-# STEP_FUNCTIONS (lsf_cli/main.py).
+# Also imported from here: the pose helpers (tasks/maze.py) and STEP_FUNCTIONS (lsf_cli/main.py).
 __all__ = [
     "STEP_FUNCTIONS", "SimConfig", "SimulationDiverged", "Simulator", "StepReward",
     "axis_angle", "forward_kinematics", "quat_to_rot", "rot_to_quat",
@@ -100,9 +98,7 @@ class Simulator:
         counters = self._counters = [0, 0]  # contact points so far, this step's floor-touch mask
         self._near = near_callback(w, self.model.surface, counters)
         self._space_collide = w.space.collide
-        self._world_step = (
-            world.step if cfg.step_function == "step" else world.quickStep
-        )
+        self._world_step = world.step if cfg.step_function == "step" else world.quickStep
         if cfg.step_function == "quick":
             world.setQuickStepNumIterations(cfg.quick_iterations)
         self._group_empty = w.group.empty
