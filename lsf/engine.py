@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, cast
 
 import numpy as np
@@ -36,7 +36,7 @@ from lsf.strategies.base import (
 )
 from lsf.strategies.freeing import gen_free
 from lsf.strategies.hierarchy import HSpace, gen_hierarchy
-from lsf.strategies.planning import gen_planning, state_bfs
+from lsf.strategies.planning import gen_planning, planning_qlambda, state_bfs
 from lsf.strategies.scratch import gen_scratch, qlambda_config
 from robot.dof import dof_config
 from robot.sim import Simulator
@@ -53,6 +53,18 @@ class TaskState:
     current: BehaviorModule | None = None
     n_t: int = 0
     h_spaces: list[HSpace] = field(default_factory=list)
+    #: (duration, displacement, heading change) of its last RECENT episodes, for calibration
+    recent: list[tuple[float, float, float]] = field(default_factory=list)
+
+
+#: how many recent episodes per task the engine keeps for calibrating subtask durations
+RECENT = 100
+#: the random stream of greedy evaluations: default_rng([seed, EVAL_STREAM, episode])
+EVAL_STREAM = 0x6576616C
+
+
+def _text(v: Any) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
 
 
 def planning_task(task: Task) -> PlanningTask:
@@ -80,6 +92,9 @@ class Fusion:
         self.selection_event = 0
         self._events: list[tuple[str, dict[str, Any]]] = []
         self._state_bfs: dict[str, NGnet] = {}
+        self._subtask_index = 0  # the number of the subtask execution within its episode
+        self._evaluating = False
+        self._recent_missing = False
 
     # ------------------------------------------------------------------ the protocol
     def modules_table(self) -> list[dict[str, Any]]:
@@ -87,9 +102,71 @@ class Fusion:
 
     def drain_events(self) -> list[tuple[str, dict[str, Any]]]:
         """Rows for the run file since the last call: ("modules", row), ("selection", row),
-        ("removed", {"id", "episode"})."""
+        ("removed", {"id", "episode"}), ("subtasks", row) per subtask execution (episode,
+        index = its number within that episode, task, module, ls, duration, displacement,
+        turn, return and R = the subtask's own Σr and Σr/T, actions = its low-level actions,
+        learning) and ("calibration", row) per subtask of a new H (h_space, episode, task,
+        duration, target, figure, clamped, episodes; see :meth:`calibrations`)."""
         out, self._events = self._events, []
         return out
+
+    def calibrations(self) -> list[dict[str, Any]]:
+        """The subtask durations of every H (fixed for the run): h_space, task, duration [s]
+        (as the saved H spaces hold them; the figures are in the "calibration" events)."""
+        return [{"h_space": h.name, "task": a, "duration": h.durations[i]}
+                for st in self.states.values() for h in st.h_spaces if h.durations
+                for i, a in enumerate(h.actions)]
+
+    @property
+    def needs_recent(self) -> bool:
+        """True after loading a checkpoint saved before the engine kept recent episodes: call
+        :meth:`fill_recent` with the run file's episode rows."""
+        return self._recent_missing
+
+    def fill_recent(self, episodes: list[dict[str, Any]]) -> None:
+        """Rebuild each task's recent episodes (for calibration) from the run file's episode
+        rows so far (dicts or records with task, duration, displacement, turn), as the engine
+        would have kept them."""
+        for name, st in self.states.items():
+            rows = [r for r in episodes if _text(r["task"]) == name][-RECENT:]
+            st.recent = [(float(r["duration"]), float(r["displacement"]), float(r["turn"]))
+                         for r in rows]
+        self._recent_missing = False
+
+    def evaluate(self, sim: Simulator, seed: int, episode: int, n: int = 3) -> list[dict[str, Any]]:
+        """``n`` greedy evaluation episodes of the maze (docs/maze.md): argmax Q at the maze
+        level, each subtask's current module greedy (τ = 0) at the primitive level; no
+        learning, no statistics, no selection, no episode counted, nothing of the learning
+        state changed; random stream ``default_rng([seed, EVAL_STREAM, episode])`` (ties).
+
+        ``episode`` is the run's episode count at the call (the runner calls this every 25
+        maze episodes and after the last). Rows (the run file's ``evaluations`` table):
+        episode, index, return, goal (bool), duration (simulated s), actions (maze-level),
+        end ("goal", "time-out", "flipped", "motionless", "diverged"). [] when no task has a
+        planning module yet."""
+        st = next((s for s in self.states.values()
+                   if s.current is not None and isinstance(s.current.policy, DynaModule)), None)
+        if st is None:
+            return []
+        b = st.current
+        assert b is not None
+        policy = cast(DynaModule, b.policy)
+        h_space = self._h_space(st, b.u_space)
+        rng = np.random.default_rng([seed, EVAL_STREAM, episode])
+        rows = []
+        self._evaluating = True
+        try:
+            for i in range(n):
+                res = policy.evaluate_episode(
+                    sim, st.task, rng,
+                    lambda s, h, r: self.execute_subtask(s, st.task, h_space, h, r))
+                end = "diverged" if res.diverged else getattr(st.task, "end_reason", "")
+                rows.append({"episode": episode, "index": i, "return": res.ret,
+                             "goal": bool(res.goal), "duration": res.duration,
+                             "actions": res.actions, "end": end})
+        finally:
+            self._evaluating = False
+        return rows
 
     def episode(self, sim: Simulator, rng: np.random.Generator) -> tuple[EpisodeResult, dict]:
         """Lines 1–15 of Algorithm 1 for the task the schedule gives this episode."""
@@ -103,6 +180,7 @@ class Fusion:
             self._select(st, rng, generate=True)
         b = st.current
         assert b is not None
+        self._subtask_index = 0
         if isinstance(b.policy, DynaModule):  # line 13: perform the episode with B_next
             h_space = self._h_space(st, b.u_space)
             res = b.policy.run_episode(
@@ -112,6 +190,7 @@ class Fusion:
         else:
             res = cast(MotorPolicy, b.policy).run_episode(sim, st.task, rng)
         b.stats.update(res.R, fc.alpha_r)  # line 15: eqs. 1–2, σ_max
+        st.recent = [*st.recent[1 - RECENT:], (res.duration, res.displacement, res.turn)]
         row = {"task": name, "task_episode": n, "module": b.id, "ls": b.ls, "dof": b.u_space}
         st.n_t += 1
         self.episode_index += 1
@@ -127,6 +206,7 @@ class Fusion:
         pools = {n: s.pool for n, s in self.states.items()}
         h = gen_hierarchy(st.task.subtask_category, categories, pools, st.h_spaces, self.next_h)
         if h is not None:
+            h = self._calibrated(st, h)
             st.h_spaces.append(h)
             self.next_h += 1
             # a supplementary module: recorded beside the behavior modules, never selected
@@ -137,6 +217,15 @@ class Fusion:
                 "removed": -1,
             }))
             self.next_id += 1
+
+    def _calibrated(self, st: TaskState, h: HSpace) -> HSpace:
+        """H with its subtask durations set once from the subtasks' recent episodes."""
+        task = planning_task(st.task)
+        cal = task.calibrate(h.actions, {a: self.states[a].recent for a in h.actions})
+        for c in cal:
+            self._events.append(("calibration", {"h_space": h.name, "episode": self.episode_index,
+                                                 **c.as_row()}))
+        return replace(h, durations=tuple(float(c.duration) for c in cal))
 
     def _generate(self, st: TaskState) -> list[Candidate]:
         """B_new: for each (U, X) of T, for each behavior LS (lines 7–10)."""
@@ -220,15 +309,34 @@ class Fusion:
         runs for T_sub(h) or until the parent task ends, learns, and updates its statistics."""
         fc = self.config.fusion
         sub = self.states[h_space.actions[h]]
-        if sub.current is None or sub.n_t % fc.n_lsbh == 0:
+        ptask = planning_task(parent)
+        learning = ptask.subtasks_learn and not self._evaluating
+        if not self._evaluating and (sub.current is None or (learning
+                                                             and sub.n_t % fc.n_lsbh == 0)):
             self._select(sub, rng, generate=False)
         b = sub.current
-        assert b is not None
+        if b is None:  # only when evaluating before the subtask ever ran: its best module
+            b = max(sub.pool, key=lambda m: m.stats.ucb(fc.f_ucb))
         stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
-        duration = planning_task(parent).subtask_duration(sub.task.name)
-        res = cast(MotorPolicy, b.policy).run_segment(sim, sub.task, rng, duration, stop)
-        b.stats.update(res.R, fc.alpha_r)
-        sub.n_t += 1
+        duration = h_space.duration(h)
+        if duration is None:
+            duration = ptask.subtask_duration(sub.task.name)
+        policy = cast(MotorPolicy, b.policy)
+        if self._evaluating:  # greedy, nothing learned or counted
+            return policy.run_segment(sim, sub.task, rng, duration, stop, tau=0.0)
+        if learning:
+            res = policy.run_segment(sim, sub.task, rng, duration, stop)
+            b.stats.update(res.R, fc.alpha_r)
+            sub.n_t += 1
+        else:  # frozen primitives: its current policy as it is
+            res = policy.run_segment(sim, sub.task, rng, duration, stop,
+                                     tau=cast(WfDcobModule, policy).learner.tau)
+        self._events.append(("subtasks", {
+            "episode": self.episode_index, "index": self._subtask_index, "task": sub.task.name,
+            "module": b.id, "ls": b.ls, "duration": res.duration,
+            "displacement": res.displacement, "turn": res.turn, "return": res.ret, "R": res.R,
+            "actions": res.actions, "learning": learning}))
+        self._subtask_index += 1
         return res
 
     # ------------------------------------------------------------------ (de)serialise
@@ -237,7 +345,9 @@ class Fusion:
         for name, st in self.states.items():
             info = {"n_t": st.n_t, "current": None if st.current is None else st.current.id,
                     "pool": [b.id for b in st.pool],
-                    "h_spaces": [[h.name, list(h.actions)] for h in st.h_spaces]}
+                    "h_spaces": [[h.name, list(h.actions), list(h.durations)]
+                                 for h in st.h_spaces],
+                    "recent": [list(r) for r in st.recent]}
             out[f"tasks/{name}"] = np.array(json.dumps(info).encode())
             for b in st.pool:
                 meta = {"id": b.id, "task": b.task, "ls": b.ls, "src": b.src,
@@ -262,7 +372,11 @@ class Fusion:
         for name, st in self.states.items():
             info = json.loads(bytes(state[f"tasks/{name}"]).decode())
             st.n_t = info["n_t"]
-            st.h_spaces = [HSpace(n, tuple(a)) for n, a in info["h_spaces"]]
+            # H spaces saved before calibration have no durations: the configured ones
+            st.h_spaces = [HSpace(h[0], tuple(h[1]), tuple(h[2]) if len(h) > 2 else ())
+                           for h in info["h_spaces"]]
+            st.recent = [(float(t), float(d), float(w)) for t, d, w in info.get("recent", [])]
+            self._recent_missing = "recent" not in info
             st.pool = [self._load_module(state, i, st) for i in info["pool"]]
             by_id = {b.id: b for b in st.pool}
             st.current = None if info["current"] is None else by_id[info["current"]]
@@ -277,6 +391,7 @@ class Fusion:
         transfer = meta["ls"] in (LS_ACCEL, LS_FREE)
         qcfg = qlambda_config(self.config.learner, transfer=transfer)
         if meta["ls"] == LS_PLANNING:
+            qcfg = planning_qlambda(self.config.learner, self.config.dyna)
             h = self._h_space(st, meta["u_space"])
             bfs = NGnet.from_state_dict({k[4:]: v for k, v in pol.items() if k.startswith("bfs/")})
             policy: Any = DynaModule(bfs, DynaMG(len(h.actions), bfs.K, self.config.dyna, qcfg),
