@@ -182,6 +182,7 @@ LEGACY_VALUES: dict[str, Any] = {
     "dyna.theta_init": 0.0,
     "dyna.tau0": None,
     "dyna.tau_decay": None,
+    "tasks.turn_abbreviation_scale": 1.0,
 }
 
 #: Fields that the CLI sets and that must match for --resume (the rest is the run's own).

@@ -78,8 +78,9 @@ class WfDcobModule:
     def act(self, sim: Simulator, task: Task, x: np.ndarray, phi: np.ndarray, a: np.ndarray):
         """Execute action a = (g, q_trg) from state x (with abbreviation by d_n = Σ φ_k d_k)."""
         d_n = float(phi @ self.d_k) if self.abbreviation else None
+        scale = task.abbreviation_scale  # the turns' own (SkyAI's turning agents), else ours
         return execute(sim, self.dof, task, a[0], a[1:], x[self.dof.cp], d_n,
-                       self.abbreviation_scale)
+                       self.abbreviation_scale if scale is None else scale)
 
     def run_episode(
         self, sim: Simulator, task: Task, rng: np.random.Generator, learn: bool = True

@@ -32,6 +32,9 @@ class TaskConfig:
     head_penalty: float = -0.1  # [S]
     #: [D] SkyAI cr2 (speed in the head direction − |ωz|, the lying-start crawl); "cr" selectable
     crawl_reward: str = "cr2"
+    #: [S] SkyAI's turning agents cut abbreviated actions at 0.5 of their length
+    #: (AbbreviatingScale 0.5, turning only; docs/humanoid-model.md §7); 1.0: as crawling
+    turn_abbreviation_scale: float = 0.5
 
     def __post_init__(self) -> None:
         if self.fall_rule not in ("lying", "standing"):
@@ -43,6 +46,9 @@ class TaskConfig:
             )
         if not self.max_time > 0:
             raise ValueError(f"max_time={self.max_time!r} must be positive")
+        if not self.turn_abbreviation_scale > 0:
+            raise ValueError(f"turn_abbreviation_scale={self.turn_abbreviation_scale!r} must be "
+                             "positive")
 
 
 @dataclass
@@ -53,6 +59,11 @@ class Task:
     name: str = "task"
     category: str = "locomotion"
     subtask_category: str | None = None
+
+    @property
+    def abbreviation_scale(self) -> float | None:
+        """The task's own scale of abbreviated actions (None: the module's)."""
+        return None
 
     def __post_init__(self) -> None:
         #: Σ r of the current action, accumulated by the step-reward closure. A one-element list,

@@ -25,6 +25,11 @@ class Turn(Task):
         if self.direction not in (1, -1):
             raise ValueError(f"turn direction={self.direction!r} must be +1 (left) or -1 (right)")
 
+    @property
+    def abbreviation_scale(self) -> float | None:
+        """SkyAI's turning agents: AbbreviatingScale 0.5 (TaskConfig.turn_abbreviation_scale)."""
+        return self.config.turn_abbreviation_scale
+
     def make_step_reward(self, sim: Simulator) -> StepReward:
         body = sim.bodies[BASE]
         lin, ang = body.getLinearVel, body.getAngularVel
