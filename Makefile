@@ -48,7 +48,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m mypy
 
-# The main job: the whole HumanoidMaze sequence (4000 episodes, ~13+ CPU-hours with dWorldStep).
+# The main job: the whole HumanoidMaze sequence (4000 episodes, at most 19 CPU-hours with dWorldStep: README "Ten runs").
 # Resumes where a previous `make run` stopped.
 # The run file is the command's default, runs/maze-fusion-s$(SEED).h5, so that
 # `lsf run maze --seed $(SEED) --resume` continues it too.
@@ -56,7 +56,7 @@ run: $(STAMP)
 	$(LSF) run maze --seed $(SEED) --resume
 
 # The paper's ten HumanoidMaze runs (seeds 0-9), JOBS at a time (default: every core), resumable
-# (rerun after a stop), then the figures and the maze success count. A run is ~13+ CPU-hours.
+# (rerun after a stop), then the figures and the maze success count. A run is at most 19 CPU-hours (dWorldStep).
 reproduce-10-runs: $(STAMP)
 	$(LSF) reproduce --seeds 0-9 --jobs $(JOBS)
 

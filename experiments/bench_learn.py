@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from experiments.record import open_run
+from experiments.runfile import open_run
 
 
 def _mean(x: np.ndarray) -> float:

@@ -22,9 +22,9 @@ every read: a damaged item is named, and the previous generation is used instead
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
+import re
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -32,6 +32,10 @@ from typing import Any, NamedTuple
 
 import h5py
 import numpy as np
+
+from experiments.digest import datasets as _datasets
+from experiments.digest import digests as _digests
+from experiments.digest import verify as _verify
 
 FORMAT = 1  # the format this code writes; it reads 0..FORMAT
 GENERATION_SUFFIX = ".1"  # the previous generation: F.h5.ckpt.1
@@ -113,61 +117,6 @@ def all_files(run_path: Path) -> list[Path]:
     return files + ([tmp_path(run_path)] if tmp_path(run_path).exists() else [])
 
 
-# ----------------------------------------------------------------------------- digests
-def _digest(name: str, value: Any) -> str:
-    """SHA-256 of a dataset or attribute value as read back from HDF5 (name, dtype, shape,
-    bytes), so that writer and reader hash the same thing."""
-    a = np.asarray(value)
-    h = hashlib.sha256()
-    h.update(name.encode())
-    h.update(b"\0" + a.dtype.str.encode() + b"\0" + repr(a.shape).encode() + b"\0")
-    if a.dtype.kind == "O":
-        for x in a.ravel():
-            h.update(x if isinstance(x, bytes) else str(x).encode())
-            h.update(b"\0")
-    else:
-        h.update(np.ascontiguousarray(a).tobytes())
-    return h.hexdigest()
-
-
-def _datasets(f: h5py.File) -> dict[str, h5py.Dataset]:
-    out: dict[str, h5py.Dataset] = {}
-
-    def visit(name: str, obj: h5py.HLObject) -> None:
-        if isinstance(obj, h5py.Dataset):
-            out[name] = obj
-
-    f.visititems(visit)
-    return out
-
-
-def _digests(f: h5py.File) -> dict[str, str]:
-    """Digests of everything a checkpoint holds: every dataset (with its attributes), the
-    metadata and the episode count."""
-    out = {"attrs/meta": _digest("meta", f.attrs["meta"]),
-           "attrs/episodes_done": _digest("episodes_done", f.attrs["episodes_done"])}
-    for name, ds in _datasets(f).items():
-        d = _digest(name, ds[()])
-        for key in sorted(ds.attrs):
-            d = hashlib.sha256((d + key + _digest(key, ds.attrs[key])).encode()).hexdigest()
-        out[name] = d
-    return out
-
-
-def _verify(f: h5py.File) -> str:
-    """'' if every digest matches, else what failed."""
-    try:
-        stored = json.loads(f.attrs["digests"])
-    except (KeyError, ValueError, TypeError):
-        return "its checksums are missing or unreadable"
-    now = _digests(f)
-    bad = sorted(k for k in set(stored) | set(now) if stored.get(k) != now.get(k))
-    if bad:
-        more = f" and {len(bad) - 1} more" if len(bad) > 1 else ""
-        return f"checksum mismatch in {bad[0]}{more}"
-    return ""
-
-
 # ----------------------------------------------------------------------------- writing
 def _fsync_dir(path: Path) -> None:
     try:
@@ -237,14 +186,22 @@ def save(
                 os.link(final, snap)  # the same bytes; the rolling file is replaced by rename
             except OSError:
                 shutil.copyfile(final, snap)
-    except OSError as e:
+    except (OSError, RuntimeError) as e:  # h5py raises RuntimeError for some failed writes
         try:
             tmp.unlink(missing_ok=True)
         except OSError:
             pass
-        reason = getattr(e, "strerror", None) or str(e).splitlines()[0]
-        raise CheckpointWriteError(f"{target}: cannot write the checkpoint ({reason})") from None
+        raise CheckpointWriteError(f"{target}: cannot write the checkpoint "
+                                   f"({write_error_reason(e)})") from None
     return final
+
+
+def write_error_reason(e: BaseException) -> str:
+    """A short reason for a failed write: the OS's message (HDF5 embeds it in its own)."""
+    found = re.search(r"error message = '([^']*)'", str(e))
+    if found:
+        return found.group(1)
+    return getattr(e, "strerror", None) or (str(e).splitlines() or [type(e).__name__])[0][:120]
 
 
 # ----------------------------------------------------------------------------- reading

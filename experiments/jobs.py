@@ -1,7 +1,7 @@
 """One seed's run as a job of `lsf reproduce`: its plain description, its files, and what its run
 file says about it (finished, the same run, how far it is).
 
-Run files are read without HDF5's file lock (:func:`experiments.record.open_run`), so a file
+Run files are read without HDF5's file lock (:func:`experiments.runfile.open_run`), so a file
 that a worker is writing can be read at any moment; a read that meets a half-written row is
 retried at the next look, never an error.
 """
@@ -17,7 +17,7 @@ import h5py
 import numpy as np
 
 from experiments.config import PhysicsConfig, RunConfig, preset
-from experiments.record import SCHEMA, RecordError, read_table
+from experiments.runfile import SCHEMAS_READ, RecordError, read_table
 
 ETA_WINDOW = 20  # episodes whose mean wall time gives a run's ETA
 
@@ -76,7 +76,7 @@ def episode_rows(path: Path) -> tuple[dict[str, Any], int] | None:
     """(saved config, episodes done) of a readable run file, else None (missing or damaged)."""
     try:
         with h5py.File(path, "r", locking=False) as f:
-            if f.attrs.get("schema") != SCHEMA or "episodes" not in f:
+            if f.attrs.get("schema") not in SCHEMAS_READ or "episodes" not in f:
                 return None
             return json.loads(f.attrs["config"]), int(f["episodes"].shape[0])
     except (OSError, ValueError, KeyError):
@@ -84,12 +84,12 @@ def episode_rows(path: Path) -> tuple[dict[str, Any], int] | None:
 
 
 def checkpoint_done(path: Path) -> int:
-    """Episodes done at the run's checkpoint (0 without one)."""
-    ckpt = path.with_name(path.name + ".ckpt")
+    """Episodes done at the run's newest readable checkpoint (0 without one)."""
+    from experiments import checkpoint
+
     try:
-        with h5py.File(ckpt, "r", locking=False) as f:
-            return int(f.attrs["episodes_done"])
-    except (OSError, KeyError, ValueError):
+        return checkpoint.read_meta(path)[0]
+    except (FileNotFoundError, checkpoint.CheckpointError):
         return 0
 
 

@@ -50,7 +50,7 @@ def final_evaluations(evaluations: np.ndarray) -> EvaluationSuccess:
 
 def maze_success(path: Path) -> EvaluationSuccess:
     """The maze success of run file ``path`` (no evaluations table: none yet)."""
-    from experiments.record import open_run
+    from experiments.runfile import open_run
 
     with open_run(Path(path)) as f:
         if "evaluations" not in f:

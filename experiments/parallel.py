@@ -33,7 +33,7 @@ from experiments.jobs import (
 )
 from experiments.pool import run_pool
 from experiments.ray_runs import RayUnavailable, ray_connect, ray_module, run_ray
-from experiments.record import RecordError
+from experiments.runfile import RecordError
 from experiments.stopping import StopSignals
 
 __all__ = ["LAST_MAZE", "MazeSuccess", "RayUnavailable", "RunsFailed", "RunsInterrupted",

@@ -21,8 +21,6 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-import h5py
-
 from experiments import checkpoint
 from experiments.config import (
     IDENTITY_FIELDS,
@@ -295,35 +293,3 @@ def _plan_branch(config: RunConfig, out: Path, force: bool, branch: Branch,
     }
     note = f"branching {src} at episode {branch.episode} into {out} with seed {config.seed}"
     return Start(config, c, tuple(n for n in (c.notice, note) if n), provenance)
-
-
-# ----------------------------------------------------------------------------- status
-def run_status(path: Path) -> str:
-    """What state the run at ``path`` is in, in one line: "complete", "interrupted at
-    episode N/M ...", or "inconsistent ..." (rows a failed write left behind), with what to do;
-    from the run file and its newest checkpoint (not verified: fast)."""
-    from experiments.runfile import episodes_consistent, open_run
-
-    path = Path(path)
-    try:
-        done, meta = checkpoint.read_meta(path)
-        with h5py.File(checkpoint.generations(path)[0], "r", locking=False) as f:
-            ckpt = f"last checkpoint at episode {done}" + (
-                "" if "complete" in f.attrs else " (incomplete)")
-        configured = int(meta.get("config", {}).get("episodes", 0))
-    except (FileNotFoundError, checkpoint.CheckpointError, OSError, IndexError):
-        done, ckpt, configured = -1, "no checkpoint", 0
-    state = inspect_run_file(path)
-    if state.kind != "ok":
-        return (f"inconsistent: the run file is {state.detail}; --resume rebuilds it from the "
-                f"{ckpt}")
-    with open_run(path) as f:
-        episodes = f["episodes"][...]
-        configured = configured or int(json.loads(f.attrs["config"]).get("episodes", 0))
-    why = episodes_consistent(episodes)
-    n = len(episodes)
-    if why:
-        return f"inconsistent: {why}; --resume rebuilds the run file from the {ckpt}"
-    if n >= configured and done == n:
-        return f"complete ({n} episodes; {ckpt})"
-    return f"interrupted at episode {n}/{configured} ({ckpt}); continue it with --resume"

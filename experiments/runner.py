@@ -25,13 +25,10 @@ work; the run file is written by :mod:`experiments.runfile`, checkpoints by
 from __future__ import annotations
 
 import json
-import os
-import signal
 import sys
-import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -53,6 +50,7 @@ from experiments.resume import (
     saved_config,
 )
 from experiments.runfile import TABLES, Recorder, RunWriteError, git_commit, versions
+from experiments.signals import Interrupted, StopRequest
 from lsf.engine import Fusion
 from lsf.single_ls import SingleLS
 from robot.sim import Simulator
@@ -64,26 +62,6 @@ __all__ = ["POSE_DT", "Branch", "Interrupted", "Progress", "RunError", "RunExist
 
 EVAL_EVERY = 25  # [D] issue 8: greedy maze evaluations every 25 maze episodes and after the last
 EVAL_EPISODES = 3  # ... of 3 episodes each; maze success = goal in >= 2 of the final 3
-
-
-class Interrupted(Exception):  # noqa: N818  (not an error: the user asked to stop)
-    """The run stopped on SIGINT or SIGTERM after ``episodes_done`` episodes, all checkpointed.
-    The runner's handler stays installed: a further signal exits at once."""
-
-    def __init__(self, out: Path, episodes_done: int, total: int,
-                 signum: int = signal.SIGINT) -> None:
-        self.out, self.episodes_done, self.total = out, episodes_done, total
-        self.signum = int(signum)
-        super().__init__(
-            f"interrupted after episode {episodes_done}/{total}: checkpointed to "
-            f"{checkpoint.checkpoint_path(out)}; continue with the same command and --resume")
-
-    @property
-    def exit_code(self) -> int:
-        return 128 + self.signum  # 130 (SIGINT), 143 (SIGTERM)
-
-    def __reduce__(self) -> tuple[Any, ...]:  # picklable, for process pools
-        return (type(self), (self.out, self.episodes_done, self.total, self.signum))
 
 
 class RunWriteFailed(RunError):
@@ -119,48 +97,6 @@ def record_events(rec: Recorder, events: list[tuple[str, dict[str, Any]]],
             rec.set_attr("calibration", json.dumps(meta["calibration"], sort_keys=True))
         elif table in TABLES:
             rec.append(table, row)
-
-
-# ----------------------------------------------------------------------------- signals
-@dataclass
-class _StopRequest:
-    """SIGINT/SIGTERM handler: the first asks to stop at the next episode boundary; the second
-    exits at once (128 + signal). Never raises: an exception raised inside an ODE callback
-    would be lost."""
-
-    count: int = 0
-    signum: int = signal.SIGINT
-    previous: dict[int, Any] = field(default_factory=dict)
-    installed: bool = False
-
-    def __call__(self, signum: int, frame: Any) -> None:
-        self.count += 1
-        lead = "\n" if sys.stdout.isatty() else ""
-        name = "Ctrl-C" if signum == signal.SIGINT else signal.Signals(signum).name
-        if self.count == 1:
-            self.signum = signum
-            os.write(2, f"{lead}lsf run: {name}: stopping after the episode in progress (it is "
-                        "kept and checkpointed); signal again to stop now and drop it\n".encode())
-            return
-        os.write(2, f"{lead}lsf run: stopped now; the episode in progress is dropped; --resume "
-                    "continues from the last checkpoint\n".encode())
-        os._exit(128 + signum)  # the run file is flushed after every episode, as after a SIGKILL
-
-    @property
-    def requested(self) -> bool:
-        return self.count > 0
-
-    def install(self) -> None:
-        if threading.current_thread() is threading.main_thread():
-            for s in (signal.SIGINT, signal.SIGTERM):
-                self.previous[s] = signal.signal(s, self)
-            self.installed = True
-
-    def restore(self) -> None:
-        if self.installed:
-            for s, h in self.previous.items():
-                signal.signal(s, h)
-            self.installed = False
 
 
 # ----------------------------------------------------------------------------- the run
@@ -204,7 +140,7 @@ def run(
             notify(note)
 
     # ---- work starts here
-    stop = _StopRequest()
+    stop = StopRequest()
     if handle_sigint:
         stop.install()
     live: _Live | None = None
@@ -329,7 +265,7 @@ def _evaluate(config: RunConfig, live: _Live, task: str, done: int, stage_end: i
 
 def _episodes(config: RunConfig, out: Path, live: _Live, checkpoint_every: int,
               posed: set[int], progress: Callable[[int, dict[str, Any]], None] | None,
-              stop: _StopRequest) -> int:
+              stop: StopRequest) -> int:
     """The episodes from ``live.start``; returns the number done (fewer after a signal)."""
     agent, sim, rec, rng = live.agent, live.sim, live.rec, live.rng
     schedule = Schedule.of(config.stages)
@@ -353,6 +289,8 @@ def _episodes(config: RunConfig, out: Path, live: _Live, checkpoint_every: int,
             diverged=res.diverged,
         )
         rec.append("episodes", row)
+        if ep == live.start:  # the loop this process runs ("c" or "python": bit-identical)
+            rec.set_attr("physics_loop", sim.loop)
         if frames:
             p = checkpoint.Poses(np.asarray(frames, dtype=np.float32), POSE_DT,
                                  walls_of(config, str(row["task"])))

@@ -18,7 +18,7 @@ if TYPE_CHECKING:  # matplotlib is imported by the functions that draw (a fast `
     from matplotlib.colors import ListedColormap
     from matplotlib.figure import Figure
 
-from experiments.record import PoseRecord
+from experiments.runfile import PoseRecord
 from robot.model import HUMANOID, Link, Model
 
 SNAPSHOT_FPS = 1.0  # Fig. 7: "taken in 1-FPS"

@@ -6,6 +6,7 @@ import dataclasses
 import errno
 import json
 import math
+import os
 import signal
 import sys
 from pathlib import Path
@@ -143,6 +144,7 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         Interrupted,
         Progress,
         RunExists,
+        RunWriteFailed,
         run,
         saved_config,
     )
@@ -205,6 +207,12 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         stopped = "interrupted before the first episode"
     except _Terminated:
         stopped, code = "terminated before the first episode", 143
+    except RunWriteFailed as e:
+        # HDF5 would try again to write the failed file while Python frees it (noise, even a
+        # segfault): the checkpoint is what counts, so leave now.
+        sys.stdout.flush()
+        os.write(2, f"Error: {' '.join(str(e).split())}\n".encode())
+        os._exit(2)
     except (RunExists, ValueError, FileNotFoundError, PermissionError) as e:
         raise UsageError(" ".join(str(e).split())) from None
     except OSError as e:

@@ -77,7 +77,7 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         success_count,
     )
     from experiments.plots import plot_runs
-    from experiments.record import RecordError
+    from experiments.runfile import RecordError
     from experiments.runner import RunExists
 
     try:

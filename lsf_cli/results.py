@@ -91,7 +91,7 @@ def evaluation_lines(path: Path) -> list[str]:
 
 def summary_lines(run: Run) -> list[str]:
     """`lsf show`'s text for one run."""
-    from experiments.resume import run_status
+    from experiments.status import run_status
 
     attrs = run.attrs
     config = run.config
@@ -122,7 +122,7 @@ def summary_lines(run: Run) -> list[str]:
 
 def _load(path: Path) -> Run:
     from experiments.plots import load_run
-    from experiments.record import RecordError
+    from experiments.runfile import RecordError
 
     try:
         return load_run(path)
@@ -151,7 +151,7 @@ def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool,
     function and the runs' seeds. Runs of different step functions, presets or tasks, and one
     run given twice, are refused (one line naming the two files) unless --allow-mixed."""
     from experiments.plots import MixedRuns, plot_runs
-    from experiments.record import RecordError
+    from experiments.runfile import RecordError
 
     try:
         written = plot_runs(runs, out, figs or FIGURES, gif=gif, echo=click.echo,
@@ -172,5 +172,23 @@ def show(run_file: Path) -> None:
     """Summarise a run file: its status (complete, interrupted, inconsistent), preset, task
     sequence, LS, step function, tasks with their last R, modules by LS, and for the maze the
     calibrated subtask durations and the maze success."""
-    for line in summary_lines(_load(run_file)):
+    from experiments import checkpoint
+
+    if not run_file.is_file() and not run_file.is_dir() and checkpoint.exists(run_file):
+        from experiments.status import run_status
+
+        click.echo(f"run file       {run_file} (missing)")
+        click.echo(f"status         {run_status(run_file)}")
+        return
+    try:
+        run = _load(run_file)
+    except UsageError:
+        if not checkpoint.exists(run_file):
+            raise
+        from experiments.status import run_status
+
+        click.echo(f"run file       {run_file} (unreadable)")
+        click.echo(f"status         {run_status(run_file)}")
+        return
+    for line in summary_lines(run):
         click.echo(line)

@@ -13,6 +13,7 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import h5py
 import numpy as np
@@ -72,12 +73,10 @@ def assert_same_run(path: Path, reference: Path) -> None:
 
 
 @pytest.fixture(scope="module")
-def ref(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """An uninterrupted smoke HumanoidMaze run (36 episodes; stages at 16, 24, 32)."""
-    path = tmp_path_factory.mktemp("ref") / "ref.h5"
-    res = lsf(*MAZE, "--out", path)
-    assert res.returncode == 0, res.stderr
-    return path
+def ref(smoke_maze: Any) -> Path:
+    """The session's uninterrupted smoke HumanoidMaze run of seed 0 (36 episodes; stages at
+    16, 24, 32; a checkpoint every 4), made with the same options as MAZE."""
+    return Path(smoke_maze.path)
 
 
 def start_from(ref: Path, snapshot: int, dst: Path) -> Path:
@@ -126,13 +125,13 @@ def test_unversioned_checkpoint_of_an_older_release_resumes(ref: Path, tmp_path:
     """Format 0: a checkpoint written by this code with its version and checksums stripped,
     as the first release wrote them: it resumes, says it could not be verified, and the run
     ends bit-identical to the uninterrupted one."""
-    out = start_from(ref, 24, tmp_path / "old.h5")
+    out = start_from(ref, 32, tmp_path / "old.h5")
     with h5py.File(checkpoint.checkpoint_path(out), "r+") as f:
         del f.attrs["format"], f.attrs["digests"]
     res = lsf(*MAZE, "--out", out, "--resume")
     assert res.returncode == 0, res.stderr
     assert "format 0" in res.stdout and "could not be verified" in res.stdout
-    assert "at episode 24/36" in res.stdout
+    assert "at episode 32/36" in res.stdout
     assert_same_run(out, ref)
 
 
@@ -147,8 +146,10 @@ def test_checkpoint_of_a_newer_release_is_refused_by_version(ref: Path, tmp_path
 
 def test_flipped_byte_in_a_module_array_falls_back_to_the_previous_generation(
         ref: Path, tmp_path: Path) -> None:
-    out = start_from(ref, 24, tmp_path / "flip.h5")
-    shutil.copyfile(checkpoint.snapshot_path(ref, 16), checkpoint.previous_path(out))
+    out = tmp_path / "flip.h5"
+    shutil.copyfile(ref, out)
+    shutil.copyfile(checkpoint.checkpoint_path(ref), checkpoint.checkpoint_path(out))  # 36
+    shutil.copyfile(checkpoint.snapshot_path(ref, 32), checkpoint.previous_path(out))
     name = module_array(checkpoint.checkpoint_path(out))
     flip_byte_in(checkpoint.checkpoint_path(out), name)
     with pytest.raises(checkpoint.CheckpointError, match="checksum mismatch"):
@@ -156,7 +157,7 @@ def test_flipped_byte_in_a_module_array_falls_back_to_the_previous_generation(
     res = lsf(*MAZE, "--out", out, "--resume")
     assert res.returncode == 0, res.stderr
     assert "checksum mismatch in " + name in res.stdout
-    assert "previous generation" in res.stdout and "at episode 16/36" in res.stdout
+    assert "previous generation" in res.stdout and "at episode 32/36" in res.stdout
     assert_same_run(out, ref)
 
 
@@ -176,8 +177,8 @@ def test_damaged_metadata_without_a_fallback_is_refused_by_name(ref: Path,
 
 # ----------------------------------------------------------------------------- branching
 def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Path) -> None:
-    a, b, c = (tmp_path / f"{n}.h5" for n in "abc")
-    for out, seed in ((a, 5), (b, 5), (c, 6)):
+    a, b = (tmp_path / f"{n}.h5" for n in "ab")
+    for out, seed in ((a, 5), (b, 5)):
         res = lsf(*MAZE[:4], "--branch", ref, "--from-episode", 32, "--seed", seed,
                   "--out", out)
         assert res.returncode == 0, res.stderr
@@ -185,9 +186,8 @@ def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Pa
     source, got = read_table(ref), read_table(a)
     assert_same_rows(got[:32], source[:32], "first 32 episodes")
     assert_same_run(b, a)  # same source, episode and seed: identical
-    other = read_table(c)
-    assert not all(np.array_equal(got[k][32:], other[k][32:])
-                   for k in ("displacement", "turn", "module"))  # another seed, another run
+    assert not all(np.array_equal(got[k][32:], source[k][32:])
+                   for k in ("displacement", "turn"))  # its own stream after episode 32
     with open_run(a) as f:
         provenance = json.loads(f.attrs["branch"])
     assert provenance["source"] == str(ref) and provenance["from_episode"] == 32
@@ -213,9 +213,9 @@ def test_a_branch_may_change_what_only_later_stages_use(ref: Path, tmp_path: Pat
     maze = MazeConfig(max_time=1.5, subtask_durations=(
         ("crawl", 0.3), ("turn-left", 0.3), ("turn-right", 0.3)))
     config = preset("smoke", task="maze", seed=3, maze=maze)
-    out = run(config, tmp_path / "m.h5", branch=Branch(ref, 24), command="pytest")
+    out = run(config, tmp_path / "m.h5", branch=Branch(ref, 32), command="pytest")
     assert read_config(out)["maze"]["max_time"] == 1.5
-    assert_same_rows(read_table(out)[:24], read_table(ref)[:24])
+    assert_same_rows(read_table(out)[:32], read_table(ref)[:32])
     other = preset("smoke", task="maze", seed=3, tasks=TaskConfig(max_time=0.4))
     with pytest.raises(ValueError, match="tasks.max_time"):
         run(other, tmp_path / "t.h5", branch=Branch(ref, 24), command="pytest")
@@ -239,12 +239,13 @@ def test_resume_keeps_the_runs_own_values(tmp_path: Path) -> None:
     """A run made with a non-default value resumes with it, whatever the request says, and
     ends as the uninterrupted run with that value."""
     mine = TaskConfig(max_time=0.4)
-    full = preset("smoke", task="crawl", tasks=mine)
+    full = preset("smoke", task="crawl", episodes=4, tasks=mine)
     ref = run(full, tmp_path / "ref.h5", command="pytest")
-    out = run(preset("smoke", task="crawl", episodes=4, tasks=mine), tmp_path / "o.h5",
+    out = run(preset("smoke", task="crawl", episodes=2, tasks=mine), tmp_path / "o.h5",
               command="pytest")
     notes: list[str] = []
-    run(preset("smoke", task="crawl"), out, resume=True, notify=notes.append, command="pytest")
+    run(preset("smoke", task="crawl", episodes=4), out, resume=True, notify=notes.append,
+        command="pytest")
     assert any("keeping the run's own values" in n and "tasks.max_time 0.4" in n for n in notes)
     assert read_config(out)["tasks"]["max_time"] == 0.4
     assert_same_run(out, ref)
@@ -258,23 +259,58 @@ def _limit_file_size(limit: int) -> None:
 
 def test_a_failed_write_stops_the_run_cleanly_and_resume_recovers(ref: Path,
                                                                    tmp_path: Path) -> None:
-    """RLIMIT_FSIZE (no privileges needed) below the size the checkpoints reach: one line,
+    """RLIMIT_FSIZE (no privileges needed) below the size of the next checkpoint: one line,
     exit 2, no temporary file, the last complete checkpoint kept; resume completes the run
     bit-identically."""
-    limit = os.path.getsize(checkpoint.snapshot_path(ref, 24))
-    out = tmp_path / "full.h5"
-    res = subprocess.run([LSF, *MAZE, "--out", str(out)], capture_output=True, text=True,
-                         env=ENV, timeout=900, check=False,
+    out = start_from(ref, 32, tmp_path / "full.h5")
+    limit = os.path.getsize(checkpoint.checkpoint_path(out))  # the one at 36 is larger
+    res = subprocess.run([LSF, *MAZE, "--out", str(out), "--resume"], capture_output=True,
+                         text=True, env=ENV, timeout=900, check=False,
                          preexec_fn=lambda: _limit_file_size(limit))
-    one_line_error(res, "cannot write", "--resume")
+    one_line_error(res, "cannot write the checkpoint", "File too large", "--resume")
     assert not checkpoint.tmp_path(out).exists()
-    done = checkpoint.read(out).episodes_done
-    assert 0 < done < 36
+    assert checkpoint.read(out).episodes_done == 32
     show = lsf("show", out)
     assert show.returncode == 0 and "interrupted" in show.stdout, show.stdout
     res = lsf(*MAZE, "--out", out, "--resume")
     assert res.returncode == 0, res.stderr
     assert_same_run(out, ref)
+
+
+def _mount_tmpfs(where: Path, size: str) -> str:
+    """'' if a tmpfs of ``size`` is mounted at ``where``, else why not."""
+    if os.geteuid() != 0:
+        return "mounting a tmpfs needs root"
+    where.mkdir(parents=True, exist_ok=True)
+    res = subprocess.run(["mount", "-t", "tmpfs", "-o", f"size={size}", "tmpfs", str(where)],
+                         capture_output=True, text=True, check=False)
+    return "" if res.returncode == 0 else f"mount -t tmpfs failed: {res.stderr.strip()}"
+
+
+def test_a_full_disk_stops_the_run_cleanly_and_resume_recovers(ref: Path,
+                                                                tmp_path: Path) -> None:
+    """A real full file system (a tmpfs with room for the run and its checkpoint at episode
+    32, not for the next, as root): one line, exit 2, no .ckpt.tmp left, `lsf show` reports
+    the interruption; after space is freed, resume is bit-identical."""
+    disk = tmp_path / "disk"
+    room = os.path.getsize(ref) + os.path.getsize(checkpoint.snapshot_path(ref, 32)) + (2 << 20)
+    why = _mount_tmpfs(disk, f"{room // 1024}k")
+    if why:
+        pytest.skip(why)
+    try:
+        out = start_from(ref, 32, disk / "d.h5")
+        one_line_error(lsf(*MAZE, "--out", out, "--resume"), "cannot write",
+                       "No space left on device")
+        assert not checkpoint.tmp_path(out).exists() and not out.with_name("d.h5.tmp").exists()
+        show = lsf("show", out)
+        assert show.returncode == 0 and ("interrupted" in show.stdout
+                                         or "inconsistent" in show.stdout), show.stdout
+        subprocess.run(["mount", "-o", "remount,size=400m", str(disk)], check=True)
+        res = lsf(*MAZE, "--out", out, "--resume")
+        assert res.returncode == 0, res.stderr
+        assert_same_run(out, ref)
+    finally:
+        subprocess.run(["umount", "-l", str(disk)], check=False)
 
 
 def test_sigterm_checkpoints_and_exits_143(ref: Path, tmp_path: Path) -> None:

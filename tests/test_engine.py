@@ -16,7 +16,7 @@ import pytest
 
 import experiments.runner as runner
 from experiments.config import SMOKE_SEQUENCE, FusionConfig, preset
-from experiments.record import read_table
+from experiments.runfile import read_table
 from lsf.engine import Fusion, TaskState
 from lsf.module import DynaModule, WfDcobModule
 from lsf.select import select, tau_lsd

@@ -21,7 +21,7 @@ from experiments.parallel import (
     run_many,
     success_count,
 )
-from experiments.record import Recorder, read_config, read_table
+from experiments.runfile import Recorder, read_config, read_table
 from lsf_cli.main import cli
 from lsf_cli.reproduce import parse_seeds
 

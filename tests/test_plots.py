@@ -14,7 +14,7 @@ from click.testing import CliRunner
 from matplotlib.collections import PolyCollection
 
 from experiments import plots, runsets
-from experiments.record import Recorder, RecordError, read_poses
+from experiments.runfile import Recorder, RecordError, read_poses
 from lsf_cli.main import cli
 from robot.model import HUMANOID, Link
 

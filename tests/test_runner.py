@@ -167,7 +167,7 @@ def test_open_run_reads_a_file_being_written(tmp_path: Path) -> None:
     with Recorder.create(path, {"episodes": 1}) as rec:
         rec.append("episodes", {"episode": 0, "task": "crawl", "R": 1.5})
         rec.flush()
-        code = (f"from experiments.record import read_table; "
+        code = (f"from experiments.runfile import read_table; "
                 f"print(read_table({str(path)!r})['R'][0])")
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                              env=ENV, timeout=60, check=False)

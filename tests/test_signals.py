@@ -21,7 +21,7 @@ import numpy as np
 import pytest
 
 from experiments.jobs import checkpoint_done, episode_rows
-from experiments.record import read_table
+from experiments.runfile import read_table
 
 pytestmark = pytest.mark.integration
 

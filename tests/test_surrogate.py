@@ -14,7 +14,7 @@ from click.testing import CliRunner
 
 import experiments.surrogate as S
 from experiments.config import preset
-from experiments.record import Recorder
+from experiments.runfile import Recorder
 from lsf_cli.main import cli
 from tasks.maze import Maze
 
