@@ -192,6 +192,12 @@ IDENTITY_FIELDS = ("task", "ls", "dof", "seed", "preset", "physics.step_function
 #: Config sections that shape only the maze stage: a --branch taken before the maze may change them.
 MAZE_ONLY_SECTIONS = ("maze", "dyna")
 
+#: Fields that shape only some tasks (besides MAZE_ONLY_SECTIONS): a --branch taken before every
+#: stage of those tasks may change them.
+TASK_SCOPED_FIELDS: dict[str, tuple[str, ...]] = {
+    "tasks.turn_abbreviation_scale": ("turn-left", "turn-right"),
+}
+
 
 def leaf_paths(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
     """{dotted path: value} of a nested config dict."""

@@ -7,8 +7,9 @@ seed, preset, step function) must match the request, and ``episodes`` may only g
 
 A branch (``--branch FROM --from-episode N``) starts a new run from FROM's stage snapshot at N:
 its first N episodes are FROM's, and the request may differ from FROM's config only in what
-shaped none of them: the seed, the episode count, the stages after N, and the maze-only sections
-when the maze starts at or after N.
+shaped none of them: the seed, the episode count, the stages after N, the maze-only sections
+when the maze starts at or after N, and the fields of TASK_SCOPED_FIELDS when their tasks start at
+or after N.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from experiments import checkpoint
 from experiments.config import (
     IDENTITY_FIELDS,
     MAZE_ONLY_SECTIONS,
+    TASK_SCOPED_FIELDS,
     RunConfig,
     config_from_dict,
     leaf_paths,
@@ -110,6 +112,10 @@ def branch_differences(source: dict[str, Any], config: RunConfig, episode: int) 
     free = {"seed", "episodes", "stages"}
     if maze_start is None or maze_start >= episode:
         free |= {k for k in set(full) | set(now) if k.split(".")[0] in MAZE_ONLY_SECTIONS}
+    for k, tasks in TASK_SCOPED_FIELDS.items():
+        starts = [s for s in (_start_of(stages_then, t) for t in tasks) if s is not None]
+        if all(s >= episode for s in starts):
+            free.add(k)
     diffs = [f"{k} (source {full.get(k)!r}, now {now.get(k)!r})"
              for k in sorted(set(full) | set(now)) if k not in free and full.get(k) != now.get(k)]
     if _head(stages_then, episode) != _head(Schedule.of(now["stages"]).stages, episode):

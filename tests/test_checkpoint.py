@@ -4,6 +4,7 @@ config, write failures, SIGTERM. All on real smoke runs."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import resource
@@ -341,3 +342,17 @@ def test_interrupted_is_picklable_with_its_signal() -> None:
 
     e = pickle.loads(pickle.dumps(Interrupted(Path("r.h5"), 3, 8, signal.SIGTERM)))
     assert (e.episodes_done, e.total, e.exit_code) == (3, 8, 143)
+
+
+def test_a_branch_may_change_a_field_of_tasks_that_start_later(ref: Path, tmp_path: Path) -> None:
+    """The turns' abbreviation scale shaped none of the crawl's episodes: a branch at the
+    start of turn-left (16) may change it, one at 24 (after it) may not. Planned only."""
+    from experiments.resume import RunError, plan
+
+    smoke = preset("smoke", task="maze", seed=2)
+    other = dataclasses.replace(smoke, tasks=dataclasses.replace(smoke.tasks,
+                                                                 turn_abbreviation_scale=1.0))
+    start = plan(other, tmp_path / "t.h5", False, False, Branch(ref, 16))
+    assert start.ckpt is not None and start.ckpt.episodes_done == 16
+    with pytest.raises(RunError, match="tasks.turn_abbreviation_scale"):
+        plan(other, tmp_path / "u.h5", False, False, Branch(ref, 24))
