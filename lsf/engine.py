@@ -12,32 +12,27 @@ task with subtasks (the maze) gives LS-planning its state space (lsf.protocols.P
 
 from __future__ import annotations
 
-import json
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any, cast
 
 import numpy as np
 
-from lsf.learners.dyna import DynaMG
+from lsf import engine_state, evaluation
 from lsf.learners.ngnet import NGnet
 from lsf.module import BehaviorModule, DynaModule, EpisodeResult, WfDcobModule
 from lsf.protocols import FusionSettings, MotorPolicy, PlanningTask
 from lsf.select import lowest_ucb_except, select, tau_lsd
-from lsf.stats import RewardStats
 from lsf.strategies.accel import gen_accel
 from lsf.strategies.base import (
-    LS_ACCEL,
-    LS_FREE,
     LS_HIERARCHY,
-    LS_PLANNING,
     Candidate,
     Context,
 )
 from lsf.strategies.freeing import gen_free
 from lsf.strategies.hierarchy import HSpace, gen_hierarchy
-from lsf.strategies.planning import gen_planning, planning_qlambda, state_bfs
-from lsf.strategies.scratch import gen_scratch, qlambda_config
+from lsf.strategies.planning import gen_planning, state_bfs
+from lsf.strategies.scratch import gen_scratch
 from robot.dof import dof_config
 from robot.sim import Simulator
 from tasks.base import Task
@@ -144,29 +139,7 @@ class Fusion:
         episode, index, return, goal (bool), duration (simulated s), actions (maze-level),
         end ("goal", "time-out", "flipped", "motionless", "diverged"). [] when no task has a
         planning module yet."""
-        st = next((s for s in self.states.values()
-                   if s.current is not None and isinstance(s.current.policy, DynaModule)), None)
-        if st is None:
-            return []
-        b = st.current
-        assert b is not None
-        policy = cast(DynaModule, b.policy)
-        h_space = self._h_space(st, b.u_space)
-        rng = np.random.default_rng([seed, EVAL_STREAM, episode])
-        rows = []
-        self._evaluating = True
-        try:
-            for i in range(n):
-                res = policy.evaluate_episode(
-                    sim, st.task, rng,
-                    lambda s, h, r: self.execute_subtask(s, st.task, h_space, h, r))
-                end = "diverged" if res.diverged else getattr(st.task, "end_reason", "")
-                rows.append({"episode": episode, "index": i, "return": res.ret,
-                             "goal": bool(res.goal), "duration": res.duration,
-                             "actions": res.actions, "end": end})
-        finally:
-            self._evaluating = False
-        return rows
+        return evaluation.evaluate(self, sim, seed, episode, n)
 
     def episode(self, sim: Simulator, rng: np.random.Generator) -> tuple[EpisodeResult, dict]:
         """Lines 1–15 of Algorithm 1 for the task the schedule gives this episode."""
@@ -341,63 +314,8 @@ class Fusion:
 
     # ------------------------------------------------------------------ (de)serialise
     def state_dict(self) -> dict[str, np.ndarray]:
-        out: dict[str, Any] = {}
-        for name, st in self.states.items():
-            info = {"n_t": st.n_t, "current": None if st.current is None else st.current.id,
-                    "pool": [b.id for b in st.pool],
-                    "h_spaces": [[h.name, list(h.actions), list(h.durations)]
-                                 for h in st.h_spaces],
-                    "recent": [list(r) for r in st.recent]}
-            out[f"tasks/{name}"] = np.array(json.dumps(info).encode())
-            for b in st.pool:
-                meta = {"id": b.id, "task": b.task, "ls": b.ls, "src": b.src,
-                        "u_space": b.u_space, "x_space": b.x_space, "created": b.created,
-                        "tau0": b.tau0}
-                out[f"modules/{b.id}/meta"] = np.array(json.dumps(meta).encode())
-                for k, v in b.stats.state_dict().items():
-                    out[f"modules/{b.id}/stats/{k}"] = v
-                for k, v in b.policy.state_dict().items():
-                    out[f"modules/{b.id}/policy/{k}"] = v
-        counters = {"next_id": self.next_id, "next_h": self.next_h,
-                    "episode_index": self.episode_index, "selection_event": self.selection_event}
-        out["engine"] = np.array(json.dumps(counters).encode())
-        return out
+        """Every array and counter of the engine (lsf.engine_state)."""
+        return engine_state.save(self)
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        counters = json.loads(bytes(state["engine"]).decode())
-        self.next_id = counters["next_id"]
-        self.next_h = counters["next_h"]
-        self.episode_index = counters["episode_index"]
-        self.selection_event = counters["selection_event"]
-        for name, st in self.states.items():
-            info = json.loads(bytes(state[f"tasks/{name}"]).decode())
-            st.n_t = info["n_t"]
-            # H spaces saved before calibration have no durations: the configured ones
-            st.h_spaces = [HSpace(h[0], tuple(h[1]), tuple(h[2]) if len(h) > 2 else ())
-                           for h in info["h_spaces"]]
-            st.recent = [(float(t), float(d), float(w)) for t, d, w in info.get("recent", [])]
-            self._recent_missing = "recent" not in info
-            st.pool = [self._load_module(state, i, st) for i in info["pool"]]
-            by_id = {b.id: b for b in st.pool}
-            st.current = None if info["current"] is None else by_id[info["current"]]
-
-    def _load_module(self, state: dict[str, np.ndarray], mid: int, st: TaskState) -> BehaviorModule:
-        meta = json.loads(bytes(state[f"modules/{mid}/meta"]).decode())
-        prefix = f"modules/{mid}/"
-        sub = {k[len(prefix):]: v for k, v in state.items() if k.startswith(prefix)}
-        stats = RewardStats.zero()
-        stats.load_state_dict({k[6:]: v for k, v in sub.items() if k.startswith("stats/")})
-        pol = {k[7:]: v for k, v in sub.items() if k.startswith("policy/")}
-        transfer = meta["ls"] in (LS_ACCEL, LS_FREE)
-        qcfg = qlambda_config(self.config.learner, transfer=transfer)
-        if meta["ls"] == LS_PLANNING:
-            qcfg = planning_qlambda(self.config.learner, self.config.dyna)
-            h = self._h_space(st, meta["u_space"])
-            bfs = NGnet.from_state_dict({k[4:]: v for k, v in pol.items() if k.startswith("bfs/")})
-            policy: Any = DynaModule(bfs, DynaMG(len(h.actions), bfs.K, self.config.dyna, qcfg),
-                                     h.actions, planning_task(st.task).observe_state)
-            policy.load_state_dict(pol)
-        else:
-            policy = WfDcobModule.from_state_dict(pol, qcfg)
-        return BehaviorModule(meta["id"], meta["task"], meta["ls"], meta["src"], meta["u_space"],
-                              meta["x_space"], policy, stats, meta["created"], meta["tau0"])
+        engine_state.load(self, state)

@@ -117,5 +117,15 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         click.echo("lsf reproduce: interrupted while drawing the figures; the runs are done: "
                    "`lsf plot` draws them", err=True)
         sys.exit(130)
+    from experiments.maze_success import maze_success as evaluation_success
+
+    greedy = 0
+    for path in paths:
+        s = evaluation_success(path)
+        greedy += s.success
+        click.echo(f"{path}: {s.describe()}")
+    click.echo(f"maze success (the goal in >= 2 of the 3 final greedy evaluations): "
+               f"{greedy}/{len(paths)}")
     k = success_count(paths, last=LAST_MAZE, echo=click.echo)
-    click.echo(f"maze success: {k}/{len(paths)}")
+    click.echo(f"goal touched in the last {LAST_MAZE} learning episodes (with exploration): "
+               f"{k}/{len(paths)}")

@@ -78,15 +78,14 @@ def calibration_lines(attrs: dict) -> list[str]:
 
 def evaluation_lines(path: Path) -> list[str]:
     """The final greedy evaluations of the maze and the run's maze success."""
-    from experiments.runfile import maze_success, read_table
+    from experiments.maze_success import final_evaluations
+    from experiments.runfile import read_table
 
     evals = read_table(path, "evaluations")
     if not len(evals):
         return []
-    ok, last, goals, n = maze_success(evals)
-    return [f"maze success   {'yes' if ok else 'no'}: the goal in {goals} of the {n} greedy "
-            f"evaluations after episode {last} ({len(np.unique(evals['episode']))} "
-            "evaluation points)"]
+    points = len(np.unique(evals["episode"]))
+    return [f"maze success   {final_evaluations(evals).describe()} ({points} evaluation points)"]
 
 
 def summary_lines(run: Run) -> list[str]:

@@ -196,8 +196,14 @@ def test_cli_on_finished_runs_plots_and_counts(
     res = CliRunner().invoke(cli, ["reproduce", "--seeds", "0-1", "--preset", "smoke", "--out",
                                    str(paths[0].parent), "--figures", str(figures)])
     assert res.exit_code == 0, res.output
-    k = success_count(paths, echo=None)
-    assert re.search(rf"^maze success: {k}/2$", res.output, re.M), res.output
+    from experiments.maze_success import maze_success as evaluation_success
+
+    greedy = sum(evaluation_success(p).success for p in paths)  # the maze success (issue 8)
+    assert re.search(rf"^maze success \(the goal in >= 2 of the 3 final greedy evaluations\): "
+                     rf"{greedy}/2$", res.output, re.M), res.output
+    k = success_count(paths, echo=None)  # the old measure, labelled
+    assert re.search(rf"^goal touched in the last 50 learning episodes \(with exploration\): "
+                     rf"{k}/2$", res.output, re.M), res.output
     assert (figures / "fig4.png").exists() and (figures / "fig6.pdf").exists()
     assert res.output.count("finished already") == 2
 

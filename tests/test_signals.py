@@ -184,7 +184,7 @@ def test_a_second_signal_stops_the_workers_at_once(tmp_path: Path) -> None:
     with reproduce(tmp_path, episodes=36) as r:
         r.wait_running()
         os.kill(r.proc.pid, signal.SIGTERM)
-        time.sleep(0.3)
+        time.sleep(0.01)  # the second well before a smoke episode (~0.1 s) and its checkpoint end
         os.kill(r.proc.pid, signal.SIGTERM)
         rc = r.proc.wait(20.0)
         out = r.output()

@@ -24,7 +24,6 @@ from experiments.runfile.reader import (
     attr_json,
     episodes_consistent,
     inspect_run_file,
-    maze_success,
     open_run,
     poses_in,
     read_config,
@@ -52,6 +51,6 @@ __all__ = [
     "EPISODE_DTYPE", "EVALUATION_DTYPE", "HDF5_SIGNATURE", "MODULE_DTYPE", "REQUIRED_TABLES",
     "SCHEMA", "SCHEMAS_READ", "SELECTION_DTYPE", "SUBTASK_DTYPE", "TABLES", "WRITER",
     "PoseRecord", "RecordError", "Recorder", "RunFileState", "RunWriteError", "attr_json",
-    "episodes_consistent", "git_commit", "inspect_run_file", "maze_success", "open_run",
+    "episodes_consistent", "git_commit", "inspect_run_file", "open_run",
     "poses_in", "read_config", "read_poses", "read_table", "table_in", "versions",
 ]

@@ -158,16 +158,3 @@ def attr_json(f: h5py.File, name: str, default: Any = None) -> Any:
     """A JSON attribute of an open run file (``default`` if absent)."""
     raw = f.attrs.get(name)
     return default if raw is None else json.loads(raw)
-
-
-def maze_success(evaluations: np.ndarray, need: int = 2) -> tuple[bool, int, int, int]:
-    """A run's maze success from its ``evaluations`` rows: the goal reached in at least
-    ``need`` of the final evaluation episodes (2 of 3). Returns (success, the episode they
-    followed, goals, evaluation episodes); (False, -1, 0, 0) without evaluations."""
-    if not len(evaluations):
-        return False, -1, 0, 0
-    last = int(evaluations["episode"].max())
-    final = evaluations[evaluations["episode"] == last]
-    goals = int(np.count_nonzero(final["goal"]))
-    return goals >= need, last, goals, len(final)
-

@@ -75,7 +75,7 @@ EVALUATION_DTYPE = np.dtype(
 SUBTASK_DTYPE = np.dtype(
     [
         ("episode", "i8"),  # the maze episode
-        ("index", "i8"),  # executions counted over the run
+        ("index", "i8"),  # executions counted within the maze episode
         ("task", "S16"),  # the subtask run
         ("module", "i4"),  # its behavior module
         ("ls", "S12"),
