@@ -8,7 +8,6 @@ runs the same per-physics-step order (experiments/bench_sim.py compares the two)
 from __future__ import annotations
 
 import json
-import os
 import shlex
 import shutil
 import subprocess
@@ -17,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
+from robot.cloop import compile_atomically
 from robot.kinematics import forward_kinematics, rot_to_quat
 from robot.model import HUMANOID, Model, export_text
 
@@ -114,13 +114,5 @@ def compile_c(binary: Path = C_BINARY, source: Path = C_SOURCE, force: bool = Fa
     """Compile the C driver if missing or older than its source; return the binary's path."""
     if not force and binary.exists() and binary.stat().st_mtime >= source.stat().st_mtime:
         return binary
-    if shutil.which("gcc") is None:
-        raise BenchError("gcc not found; install it (make system) to build bench/sim_c.c")
-    binary.parent.mkdir(parents=True, exist_ok=True)
-    tmp = binary.with_name(f".{binary.name}.{os.getpid()}")
-    proc = subprocess.run(compile_command(tmp, source), capture_output=True, text=True)
-    if proc.returncode != 0:
-        first = (proc.stderr.strip().splitlines() or ["unknown error"])[0]
-        raise BenchError(f"cannot compile {source.name} (is libode-dev installed?): {first}")
-    os.replace(tmp, binary)  # atomic: concurrent runs never see a half-written binary
-    return binary
+    return compile_atomically(lambda tmp: compile_command(tmp, source), source, binary,
+                              BenchError)

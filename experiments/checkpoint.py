@@ -24,7 +24,6 @@ from __future__ import annotations
 
 import json
 import os
-import re
 import shutil
 from collections.abc import Mapping
 from pathlib import Path
@@ -36,6 +35,7 @@ import numpy as np
 from experiments.digest import datasets as _datasets
 from experiments.digest import digests as _digests
 from experiments.digest import verify as _verify
+from experiments.runfile.writer import write_error_reason
 
 FORMAT = 1  # the format this code writes; it reads 0..FORMAT
 GENERATION_SUFFIX = ".1"  # the previous generation: F.h5.ckpt.1
@@ -194,14 +194,6 @@ def save(
         raise CheckpointWriteError(f"{target}: cannot write the checkpoint "
                                    f"({write_error_reason(e)})") from None
     return final
-
-
-def write_error_reason(e: BaseException) -> str:
-    """A short reason for a failed write: the OS's message (HDF5 embeds it in its own)."""
-    found = re.search(r"error message = '([^']*)'", str(e))
-    if found:
-        return found.group(1)
-    return getattr(e, "strerror", None) or (str(e).splitlines() or [type(e).__name__])[0][:120]
 
 
 # ----------------------------------------------------------------------------- reading

@@ -103,7 +103,8 @@ SHORT_SEQUENCE = (("crawl", 700), ("turn-left", 400), ("turn-right", 400), ("maz
 SEQUENCES = {"paper": PAPER_SEQUENCE, "short": SHORT_SEQUENCE, "smoke": SMOKE_SEQUENCE}
 
 
-def _truncate(stages: tuple[tuple[str, int], ...], n: int) -> tuple[tuple[str, int], ...]:
+def truncate_stages(stages: tuple[tuple[str, int], ...], n: int) -> tuple[tuple[str, int], ...]:
+    """The stages cut to their first ``n`` episodes."""
     out, left = [], n
     for task, k in stages:
         if left <= 0:
@@ -136,7 +137,7 @@ def preset(name: str, task: str = "crawl", episodes: int | None = None,
     if task == "maze":
         stages = SEQUENCES[name]
         if episodes is not None:
-            stages = _truncate(stages, episodes)
+            stages = truncate_stages(stages, episodes)
     else:
         default = dict(SEQUENCES[name]).get(task, 1500) if not smoke else 8
         stages = ((task, default if episodes is None else episodes),)

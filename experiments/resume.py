@@ -30,6 +30,7 @@ from experiments.config import (
     RunConfig,
     config_from_dict,
     leaf_paths,
+    truncate_stages,
     with_legacy_values,
 )
 from experiments.runfile import inspect_run_file
@@ -118,7 +119,8 @@ def branch_differences(source: dict[str, Any], config: RunConfig, episode: int) 
             free.add(k)
     diffs = [f"{k} (source {full.get(k)!r}, now {now.get(k)!r})"
              for k in sorted(set(full) | set(now)) if k not in free and full.get(k) != now.get(k)]
-    if _head(stages_then, episode) != _head(Schedule.of(now["stages"]).stages, episode):
+    if truncate_stages(stages_then, episode) != truncate_stages(Schedule.of(now["stages"]).stages,
+                                                               episode):
         diffs.append(f"stages before episode {episode} (source {full['stages']}, "
                      f"now {now['stages']})")
     if now["episodes"] <= episode:
@@ -133,17 +135,6 @@ def _start_of(stages: tuple[tuple[str, int], ...], task: str) -> int | None:
             return n
         n += k
     return None
-
-
-def _head(stages: tuple[tuple[str, int], ...], episode: int) -> list[tuple[str, int]]:
-    """The stages truncated to the first ``episode`` episodes."""
-    out, left = [], episode
-    for t, k in stages:
-        if left <= 0:
-            break
-        out.append((t, min(k, left)))
-        left -= k
-    return out
 
 
 # ----------------------------------------------------------------------------- files

@@ -34,32 +34,28 @@ def one_line(e: click.UsageError) -> UsageError:
     return UsageError(message, ctx)
 
 
-class OneLineErrors(click.Command):
-    """A command whose bad input (click's own checks included) is one line on stderr, exit 2."""
+class _OneLineContext:
+    """Makes the context of a click command or group, its usage errors as one line."""
 
     def make_context(self, *args: Any, **kwargs: Any) -> click.Context:
         try:
-            return super().make_context(*args, **kwargs)
+            return super().make_context(*args, **kwargs)  # type: ignore[misc]
         except NoArgsIsHelpError:
             raise
         except click.UsageError as e:
             raise one_line(e) from None
 
 
-class OneLineGroup(click.Group):
+class OneLineErrors(_OneLineContext, click.Command):
+    """A command whose bad input (click's own checks included) is one line on stderr, exit 2."""
+
+
+class OneLineGroup(_OneLineContext, click.Group):
     """A group whose usage errors, and those of every command and group below it, are one
     line; its commands and subgroups are of these classes too."""
 
     command_class = OneLineErrors
     group_class = type  # subgroups: OneLineGroup
-
-    def make_context(self, *args: Any, **kwargs: Any) -> click.Context:
-        try:
-            return super().make_context(*args, **kwargs)
-        except NoArgsIsHelpError:
-            raise
-        except click.UsageError as e:
-            raise one_line(e) from None
 
     def invoke(self, ctx: click.Context) -> Any:
         try:

@@ -15,7 +15,7 @@ import shutil
 import subprocess
 import sys
 import warnings
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 
 import numpy as np
@@ -71,16 +71,24 @@ def build(output: Path = LIBRARY, source: Path = SOURCE, force: bool = False) ->
     newest = max(source.stat().st_mtime, Path(__file__).stat().st_mtime)
     if not force and output.exists() and output.stat().st_mtime >= newest:
         return output
+    return compile_atomically(lambda tmp: compile_command(tmp, source), source, output,
+                              CLoopError)
+
+
+def compile_atomically(command: Callable[[Path], list[str]], source: Path, output: Path,
+                       error: type[Exception]) -> Path:
+    """Run gcc's ``command(tmp)`` and move ``tmp`` onto ``output`` atomically, so that
+    concurrent builds never see a half-written file; ``error`` (one line) if it fails."""
     if shutil.which("gcc") is None:
-        raise CLoopError("gcc not found; install it (make system) to build robot/cloop.c")
+        raise error(f"gcc not found; install it (make system) to build {source.name}")
     output.parent.mkdir(parents=True, exist_ok=True)
     tmp = output.with_name(f".{output.name}.{os.getpid()}")
-    proc = subprocess.run(compile_command(tmp, source), capture_output=True, text=True)
+    proc = subprocess.run(command(tmp), capture_output=True, text=True)
     if proc.returncode != 0:
         tmp.unlink(missing_ok=True)
         first = (proc.stderr.strip().splitlines() or ["unknown error"])[0]
-        raise CLoopError(f"cannot compile {source.name} (is libode-dev installed?): {first}")
-    os.replace(tmp, output)  # concurrent builds never see a half-written library
+        raise error(f"cannot compile {source.name} (is libode-dev installed?): {first}")
+    os.replace(tmp, output)
     return output
 
 

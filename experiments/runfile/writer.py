@@ -39,12 +39,17 @@ def _quiet_failed_file_deallocs() -> None:
     sys.unraisablehook = hook
 
 
+def write_error_reason(e: BaseException) -> str:
+    """A short reason for a failed write: the OS's message (HDF5 embeds it in its own)."""
+    found = re.search(r"error message = '([^']*)'", str(e))
+    if found:
+        return found.group(1)
+    return getattr(e, "strerror", None) or (str(e).splitlines() or [type(e).__name__])[0][:120]
+
+
 def _write_failure(path: Any, e: BaseException) -> RunWriteError:
     _quiet_failed_file_deallocs()
-    found = re.search(r"error message = '([^']*)'", str(e))
-    reason = found.group(1) if found else (
-        getattr(e, "strerror", None) or (str(e).splitlines() or [type(e).__name__])[0][:120])
-    return RunWriteError(f"{path}: cannot write the run file ({reason})")
+    return RunWriteError(f"{path}: cannot write the run file ({write_error_reason(e)})")
 
 
 def _row(dtype: np.dtype, values: Mapping[str, Any]) -> np.ndarray:
