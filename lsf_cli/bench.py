@@ -140,6 +140,41 @@ def bench_learn(run_file: Path, window: int, out: Path | None) -> None:
     click.echo(json.dumps(summary, indent=2))
 
 
+@bench.command("maze")
+@click.argument("run_file", metavar="RUN.h5", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--window", type=int, default=100, show_default=True,
+              help="Episodes averaged at each end (first/last) of every stage.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the JSON here; the PNG of R over the sequence goes beside it.")
+def bench_maze(run_file: Path, window: int, as_json: bool, out: Path | None) -> None:
+    """Summarise a HumanoidMaze run (any preset, complete or not): per stage first/last R, the
+    crawl's displacement, the turns' heading change and early ends, wall time and modules; the
+    calibrated durations, first goal, greedy evaluations and maze success of the maze stage."""
+    from experiments.bench_maze import MazeBenchError, plot_sequence, summarize, summary_lines
+    from experiments.runfile import RecordError
+
+    if window < 1:
+        raise BenchCliError(f"--window {window} must be at least 1")
+    try:
+        summary = summarize(run_file, window)
+    except (RecordError, MazeBenchError) as e:
+        raise BenchCliError(str(e)) from None
+    summary["bench_command"] = f"lsf bench maze {run_file} --window {window}" + (
+        " --json" if as_json else "") + (f" --out {out}" if out is not None else "")
+    for warning in summary["warnings"]:
+        click.echo(f"warning: {warning}", err=True)
+    if out is not None:
+        png = out.with_suffix(".png")
+        summary["png"] = str(png)
+        _write_or_fail(out, summary)
+        try:
+            plot_sequence(run_file, png)
+        except OSError as e:
+            raise BenchCliError(f"cannot write {png}: {e.strerror or e}") from None
+    click.echo(json.dumps(summary, indent=2) if as_json else "\n".join(summary_lines(summary)))
+
+
 @bench.command("fusion")
 @click.argument("fusion_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("baseline_file", type=click.Path(dir_okay=False, path_type=Path))

@@ -1,0 +1,106 @@
+"""`lsf bench maze`: a HumanoidMaze run file summarised per stage (experiments.bench_maze), on the
+smoke preset's maze run (tests/conftest.py: smoke_maze, made once per session)."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+from click.testing import CliRunner
+
+from experiments.bench_maze import summarize
+from experiments.maze_success import final_evaluations
+from experiments.runfile import open_run, read_table
+from lsf_cli.main import cli
+
+WINDOW = 4  # the smoke stages have 16, 8, 8 and 4 episodes
+
+
+def test_stages_counts_and_evaluations_of_the_smoke_maze(smoke_maze: Any) -> None:
+    s = summarize(smoke_maze.path, WINDOW)
+    stages = [tuple(x) for x in smoke_maze.config.stages]
+    assert [(st["task"], st["configured"]) for st in s["stages"]] == stages
+    ep = read_table(smoke_maze.path)
+    assert s["episodes_done"] == len(ep) == sum(st["episodes"] for st in s["stages"])
+    assert s["episodes_configured"] == smoke_maze.config.episodes and s["complete"]
+    assert [st["state"] for st in s["stages"]] == ["done"] * len(stages)
+    assert s["preset"] == "smoke" and s["seed"] == 0 and s["branched_from"] is None
+    # the windows are the stage's own first and last episodes
+    turn_left = s["stages"][1]
+    start = turn_left["first_episode"]
+    assert start == stages[0][1]
+    assert turn_left[f"first{WINDOW}"]["episodes"] == [start, start + WINDOW - 1]
+    assert np.isclose(turn_left[f"last{WINDOW}"]["R"],
+                      ep["R"][start + stages[1][1] - WINDOW:start + stages[1][1]].mean(),
+                      atol=1e-4)
+    assert "ended_early" in turn_left and "turn_rad" in turn_left[f"last{WINDOW}"]
+    assert np.isclose(sum(st["wall_s"] for st in s["stages"]), ep["wall_s"].sum(), atol=0.3)
+    modules = read_table(smoke_maze.path, "modules")
+    assert sum(st["modules_created"]["count"] for st in s["stages"]) == len(modules)
+    # the maze stage: calibration, evaluations, subtasks
+    maze = s["maze"]
+    evals = read_table(smoke_maze.path, "evaluations")
+    assert len(evals) and maze["evaluations"]
+    assert sum(p["of"] for p in maze["evaluations"]) == len(evals)
+    final = final_evaluations(evals)
+    assert maze["final_evaluations"]["goals"] == final.goals
+    assert maze["final_evaluations"]["of"] == 3 == final.evaluations
+    assert maze["final_evaluations"]["episode"] == len(ep)  # after the last maze episode
+    with open_run(smoke_maze.path) as f:
+        calibration = json.loads(f.attrs["calibration"])
+    assert maze["calibration"]["durations"] == {c["task"]: c["duration"] for c in calibration}
+    subtasks = read_table(smoke_maze.path, "subtasks")
+    assert sum(v["executions"] for v in maze["subtasks"].values()) == len(subtasks)
+    goals = ep["return"][ep["task"] == b"maze"] >= 10.0
+    assert maze["goals_learning"] == int(goals.sum())
+    assert (maze["first_goal"] is None) == (not goals.any())
+
+
+def test_a_run_in_progress_says_so(smoke_maze: Any, tmp_path: Path) -> None:
+    """A copy cut back to 20 episodes, as an interrupted run's file is (rows flushed per
+    episode; no calibration, evaluations or subtasks before the maze stage)."""
+    path = tmp_path / "cut.h5"
+    shutil.copy(smoke_maze.path, path)
+    with h5py.File(path, "r+") as f:
+        f["episodes"].resize((20,))
+        for table in ("evaluations", "subtasks"):
+            f[table].resize((0,))
+        del f.attrs["calibration"]
+    s = summarize(path, WINDOW)
+    assert not s["complete"] and s["episodes_done"] == 20
+    assert [st["episodes"] for st in s["stages"]] == [16, 4, 0, 0]
+    assert [st["state"] for st in s["stages"]] == ["done", "in progress", "not started",
+                                                    "not started"]
+    assert s["stages"][2][f"first{WINDOW}"]["R"] is None
+    assert s["maze"]["state"] == "not started" and s["maze"]["evaluations"] == []
+    assert s["maze"]["calibration"]["durations"] is None
+    assert s["maze"]["final_evaluations"]["maze_success"] is False
+
+
+def test_cli_writes_json_and_png_and_refuses_other_files(smoke_maze: Any,
+                                                         tmp_path: Path) -> None:
+    out = tmp_path / "bench" / "maze.json"
+    res = CliRunner().invoke(cli, ["bench", "maze", str(smoke_maze.path), "--window",
+                                   str(WINDOW), "--json", "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    written = json.loads(out.read_text())
+    assert [st["task"] for st in written["stages"]] == [t for t, _ in smoke_maze.config.stages]
+    assert written["maze"]["evaluations"]
+    assert out.with_suffix(".png").stat().st_size > 1000
+    # a crawl run is a run file, but not a maze run
+    crawl = tmp_path / "crawl.h5"
+    res = CliRunner().invoke(cli, ["run", "crawl", "--preset", "smoke", "--episodes", "1",
+                                   "--out", str(crawl)])
+    assert res.exit_code == 0, res.output
+    text = tmp_path / "notes.h5"
+    text.write_text("not a run\n")
+    for path, why in ((crawl, "not a HumanoidMaze run"), (text, "not a readable HDF5 file"),
+                      (tmp_path / "missing.h5", "no such run file")):
+        res = CliRunner().invoke(cli, ["bench", "maze", str(path)])
+        assert res.exit_code == 2, res.output
+        lines = res.output.strip().splitlines()
+        assert len(lines) == 1 and lines[0].startswith("Error: ") and why in lines[0], res.output
