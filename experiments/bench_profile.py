@@ -1,9 +1,10 @@
 """Timing one episode's phases for ``lsf bench episode`` (experiments/bench_episode.py).
 
-:class:`Profile` wraps a simulator's ``step_control``, ``update_contact_filter`` and ``reset``
-on the instance for one episode and adds this thread's CPU time per phase: on the compiled loop
-the loop times its own phases (``Simulator.profile``); on the Python loop an instrumented copy
-of the loop (the same operations, so the same result bit for bit) reads the clock.
+:class:`Profile` wraps a simulator's ``step_control``, ``step_controls`` (one action's control
+steps), ``update_contact_filter`` and ``reset`` on the instance for one episode and adds this
+thread's CPU time per phase: on the compiled loop the loop times its own phases
+(``Simulator.profile``); on the Python loop an instrumented copy of the loop (the same
+operations, so the same result bit for bit) reads the clock.
 """
 
 from __future__ import annotations
@@ -15,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from robot import cloop
+from robot.compiled import step_compiled_rows
 from robot.contact import TOUCH_LOG_FLUSH
 from robot.sim import Simulator, StepReward
 
@@ -103,6 +105,16 @@ class Profile:
                 step(sim, q, n, on_step)
             t["in_step_control"] += clock() - t0
 
+        def step_controls(targets: Any, n: int, on_step: Any = None) -> None:
+            if python_loop or sim.loop == "python" or not (
+                    on_step is None or isinstance(on_step, StepReward)):
+                for row in targets:  # Simulator.step_controls does the same
+                    step_control(row, n, on_step)
+                return
+            t0 = clock()
+            step_compiled_rows(sim, targets, n, on_step)  # one call, as unwrapped
+            t["in_step_control"] += clock() - t0
+
         def update_contact_filter() -> np.ndarray:
             t0 = clock()
             out = update(sim)
@@ -115,12 +127,13 @@ class Profile:
             t["other"] += clock() - t0
 
         sim.step_control = step_control  # type: ignore[method-assign]
+        sim.step_controls = step_controls  # type: ignore[method-assign]
         sim.update_contact_filter = update_contact_filter  # type: ignore[method-assign]
         sim.reset = reset  # type: ignore[method-assign]
         return self
 
     def __exit__(self, *exc: object) -> None:
-        for name in ("step_control", "update_contact_filter", "reset"):
+        for name in ("step_control", "step_controls", "update_contact_filter", "reset"):
             vars(self.sim).pop(name, None)
 
     def split(self, total: float) -> dict[str, float]:

@@ -55,6 +55,18 @@ def reference(q0: np.ndarray, q_trg: np.ndarray, t_total: float, t: float) -> np
     return q_trg + (q0 - q_trg) * (s * s * s)
 
 
+def references(q0: np.ndarray, q_trg: np.ndarray, t_total: float, n: int, dt: float
+               ) -> np.ndarray:
+    """(n, D) rows ``reference(q0, q_trg, t_total, k * dt)`` for k = 0 … n−1, bit for bit (the
+    same operations, elementwise; ``np.where(x > 0, x, 0)`` is Python's ``max(0.0, x)``)."""
+    q0 = np.asarray(q0, dtype=float)
+    if t_total <= 0.0:
+        return np.array([reference(q0, q_trg, t_total, k * dt) for k in range(n)], dtype=float)
+    x = 1.0 - (np.arange(n) * dt) / t_total
+    s = np.where(x > 0.0, x, 0.0)
+    return q_trg + (q0 - q_trg) * (s * s * s)[:, None]
+
+
 @dataclass(frozen=True)
 class ActionResult:
     reward: float  # R: plain sum of the step rewards during the action (penalties included)
@@ -82,9 +94,10 @@ def execute(
     if d_n is not None:
         t_end = abbreviated_end(t_total, d_n, float(np.linalg.norm(q_trg - q0)), abbreviation_scale)
     n = n_control_steps(t_total, t_end, dt)
-    task.begin_action(sim)
     c_u = dof.C_U
-    on_step = task.on_step
-    for k in range(n):
-        sim.step_control(c_u @ reference(q0, q_trg, t_total, k * dt), spc, on_step)
+    # the 17 PD targets of each control step, each row C_U q_ref(k dt) as one matrix-vector
+    # product (as one matrix product they could differ in the sign of a zero)
+    targets = np.array([c_u @ q_ref for q_ref in references(q0, q_trg, t_total, n, dt)])
+    task.begin_action(sim)
+    sim.step_controls(targets, spc, task.on_step)
     return ActionResult(task.end_action(sim), n * dt, n)

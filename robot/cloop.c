@@ -349,6 +349,26 @@ int lsf_loop_run(Loop *s, const double *target, int n_steps, int reward_kind, do
     return OK;
 }
 
+/* lsf_loop_run on each of the n_rows rows of targets (n_rows x n_joints, row-major) in turn,
+ * n_steps physics steps each: one DCOB action's control steps (Simulator.step_controls), the
+ * same steps and checks as n_rows calls. Stops after the first row whose divergence check is
+ * not OK and returns its code; *rows_done: the rows run (that one included); touch_log:
+ * rows_done * n_steps masks; *acc and *ode_s carried from row to row. */
+int lsf_loop_run_rows(Loop *s, const double *targets, int n_rows, int n_steps, int reward_kind,
+                      double reward_k, double *acc, double *taus, int64_t *touch_log,
+                      double *ode_s, double *timers, int all_phases, double *diverged,
+                      int *rows_done) {
+    int code = OK, row = 0;
+    while (row < n_rows && code == OK) {
+        code = lsf_loop_run(s, targets + (long)row * s->n_joints, n_steps, reward_kind, reward_k,
+                            acc, taus, touch_log + (long)row * n_steps, ode_s, timers,
+                            all_phases, diverged);
+        row++;
+    }
+    *rows_done = row;
+    return code;
+}
+
 /* Simulator.update_contact_filter's low-pass: scipy.signal.lfilter(b, a, flags, axis=0, zi=zi)
  * on the per-link floor-touch bits of n masks, with scipy's direct form II transposed in its
  * operation order (b and a already divided by a[0], as scipy does first). zi: 2 x n_links

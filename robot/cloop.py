@@ -43,6 +43,9 @@ _SIGNATURES = {
     "lsf_loop_angles": (None, [_P, _P]),
     "lsf_loop_run": (ctypes.c_int, [_P, _P, ctypes.c_int, ctypes.c_int, ctypes.c_double,
                                     _P, _P, _P, _P, _P, ctypes.c_int, _P]),
+    "lsf_loop_run_rows": (ctypes.c_int, [_P, _P, ctypes.c_int, ctypes.c_int, ctypes.c_int,
+                                         ctypes.c_double, _P, _P, _P, _P, _P, ctypes.c_int, _P,
+                                         _P]),
     "lsf_py_hypot": (ctypes.c_double, [ctypes.c_double, ctypes.c_double, ctypes.c_int]),
     "lsf_contact_filter": (None, [_P, _P, _P, ctypes.c_long, ctypes.c_int, _P, ctypes.c_double,
                                   _P, _P]),
@@ -140,8 +143,10 @@ class Loop:
         self.target = np.zeros(self.n_joints)
         self.taus = np.zeros(self.n_joints)
         self.scalars = np.zeros(4)  # acc, ode seconds, worst joint rate, base speed
+        self._rows_done = np.zeros(1, dtype=np.intc)
         self._addr = (self.target.ctypes.data, self.taus.ctypes.data, self.scalars.ctypes.data)
         self._run = lib.lsf_loop_run
+        self._run_rows = lib.lsf_loop_run_rows
 
     def run(self, target: Sequence[float] | np.ndarray, n_steps: int, kind: int, k: float,
             acc: float, touch: np.ndarray, offset: int,
@@ -158,6 +163,25 @@ class Loop:
                          touch.ctypes.data + 8 * offset, s_addr + 8, timers_addr,
                          int(all_phases), s_addr + 16)
         return code, float(s[0]), float(s[1])
+
+    def run_rows(self, targets: np.ndarray, n_steps: int, kind: int, k: float, acc: float,
+                 touch: np.ndarray, offset: int, timers: np.ndarray | None,
+                 all_phases: bool = True) -> tuple[int, float, float, int]:
+        """:meth:`run` on each row of ``targets`` (C-contiguous float64, (rows, n_joints)) in
+        turn, in one call, stopping after the first row that does not return OK. Masks go to
+        touch[offset:offset + rows_done * n_steps]. Returns (code, the new reward sum, wall
+        seconds inside the world step, rows_done)."""
+        assert targets.dtype == np.float64 and targets.flags.c_contiguous
+        assert targets.ndim == 2 and targets.shape[1] == self.n_joints
+        s = self.scalars
+        s[0], s[1] = acc, 0.0
+        _, tau_addr, s_addr = self._addr
+        timers_addr = None if timers is None else timers.ctypes.data
+        code = self._run_rows(self._ptr, targets.ctypes.data, targets.shape[0], n_steps, kind,
+                              k, s_addr, tau_addr, touch.ctypes.data + 8 * offset, s_addr + 8,
+                              timers_addr, int(all_phases), s_addr + 16,
+                              self._rows_done.ctypes.data)
+        return code, float(s[0]), float(s[1]), int(self._rows_done[0])
 
     def contact_filter(self, b: np.ndarray, a: np.ndarray, masks: np.ndarray, zi: np.ndarray,
                        threshold: float, level: np.ndarray, touched: np.ndarray) -> np.ndarray:

@@ -20,7 +20,7 @@ import numpy as np
 import ode
 
 from robot import cloop, contact
-from robot.compiled import open_loop, step_compiled
+from robot.compiled import open_loop, step_compiled, step_compiled_rows
 from robot.contact import CONTACT_THRESHOLD, TOUCH_LOG_FLUSH
 from robot.kinematics import axis_angle, forward_kinematics, quat_to_rot, rot_to_quat
 from robot.model import BASE, Pose
@@ -170,6 +170,23 @@ class Simulator:
         if len(log) > TOUCH_LOG_FLUSH:
             self.update_contact_filter()
         self._check_divergence()
+
+    def step_controls(
+        self,
+        targets: np.ndarray,
+        n_steps: int,
+        on_step: Callable[[], None] | None = None,
+    ) -> None:
+        """``step_control(row, n_steps, on_step)`` for each row of ``targets`` (n, 17) in turn
+        (one action's control steps), with the same results bit for bit. The compiled loop runs
+        them in one call when ``on_step`` is a StepReward (or None) and ``step_control`` is not
+        wrapped on the instance (experiments/poses.py samples poses per control step)."""
+        if (self._cloop is not None and "step_control" not in vars(self)
+                and (on_step is None or isinstance(on_step, StepReward))):
+            step_compiled_rows(self, targets, n_steps, on_step)
+            return
+        for row in targets:
+            self.step_control(row, n_steps, on_step)
 
     @property
     def contact_points(self) -> int:

@@ -105,6 +105,32 @@ def test_turn_episodes_are_bit_identical(lib: object, task: str) -> None:
     assert py == c and py[0].ret != 0.0
 
 
+def test_one_call_for_an_action_is_the_control_steps_one_by_one(lib: object) -> None:
+    """Simulator.step_controls (one compiled call per action, lsf.executor) gives what
+    step_control row by row gives on either loop: state, reward sum, touch flags."""
+    from tasks.crawl import Crawl
+
+    targets = bs.scenario_targets("crawling", 40, seed=2)
+    out = {}
+    for loop, batched in (("python", False), ("c", False), ("c", True)):
+        sim = Simulator(SimConfig(loop=loop))
+        task = Crawl()
+        task.start(sim)
+        touched = []
+        for rows in (targets[:13], targets[13:14], targets[14:]):
+            task.begin_action(sim)
+            if batched:
+                sim.step_controls(rows, HUMANOID.steps_per_control, task.on_step)
+            else:
+                for row in rows:
+                    sim.step_control(row, HUMANOID.steps_per_control, task.on_step)
+            touched.append(sim.touched_since_mark().tolist())
+            task.end_action(sim)
+        out[loop, batched] = (_finish(sim), task.sum_r, touched, sim.physics_steps)
+    assert out["python", False] == out["c", False] == out["c", True]
+    assert out["c", True][1] != 0.0
+
+
 def test_cr_reward_is_bit_identical(lib: object) -> None:
     from tasks.crawl import Crawl
 

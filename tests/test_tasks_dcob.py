@@ -13,6 +13,7 @@ from lsf.executor import (
     execute,
     n_control_steps,
     reference,
+    references,
 )
 from robot.dof import dof_config
 from robot.model import BASE, HEAD, HUMANOID, Pose
@@ -38,6 +39,21 @@ def test_cubic_reference_starts_at_q0_ends_at_target_with_zero_velocity() -> Non
     np.testing.assert_allclose(v_end, 0.0, atol=1e-4)
     v0 = (reference(q0, q_trg, t_total, h) - reference(q0, q_trg, t_total, 0.0)) / h
     np.testing.assert_allclose(v0, 3 * (q_trg - q0) / t_total, rtol=1e-4)  # 3Δ/T
+
+
+def test_an_actions_references_are_the_reference_at_each_control_step_bit_for_bit() -> None:
+    rng = np.random.default_rng(5)
+    dt = HUMANOID.control_step
+    for _ in range(200):
+        q0, q_trg = rng.uniform(-2, 2, 7), rng.uniform(-2, 2, 7)
+        t_total = action_duration(rng.uniform(0.05, 0.3), q_trg, q0)
+        n = n_control_steps(t_total, t_total, dt) + 2  # and past T (s clipped at 0)
+        rows = references(q0, q_trg, t_total, n, dt)
+        assert rows.shape == (n, 7)
+        for k in range(n):
+            assert rows[k].tobytes() == reference(q0, q_trg, t_total, k * dt).tobytes()
+    same = references(q0, q0, 0.0, 1, dt)  # no motion: T = 0, one control step at q0
+    assert same.tobytes() == np.asarray(q0)[None, :].tobytes()
 
 
 def test_control_steps_ceil_unabbreviated_and_cut_by_abbreviation() -> None:

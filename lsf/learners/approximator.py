@@ -8,6 +8,7 @@ gradient of Q(phi, a) with respect to ``params`` into a flat buffer of that leng
 
 from __future__ import annotations
 
+import math
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
@@ -32,6 +33,11 @@ class ActionValueApproximator(Protocol):
         """Part of ``params`` whose trace is clamped (docs/algorithms.md §4 replacing trace)."""
         ...
 
+    def values(self, phi: np.ndarray) -> np.ndarray:
+        """The values ``choose`` and ``evaluate`` start from (wire values q_i, or Q(x, .)); pass
+        them to both (``values=``) to compute them once for one phi and one parameter vector."""
+        ...
+
     def value(self, phi: np.ndarray) -> float:
         """V(x) = max_a Q(x, a)."""
         ...
@@ -44,11 +50,13 @@ class ActionValueApproximator(Protocol):
         """Flat dQ(x, a)/dparams (unclipped), written into ``out`` if given."""
         ...
 
-    def evaluate(self, phi: np.ndarray, a: Any, grad_out: np.ndarray) -> tuple[float, float]:
+    def evaluate(self, phi: np.ndarray, a: Any, grad_out: np.ndarray,
+                 values: np.ndarray | None = None) -> tuple[float, float]:
         """(Q(x, a), V(x)) and the gradient into ``grad_out``, in one pass."""
         ...
 
-    def choose(self, phi: np.ndarray, tau: float, rng: np.random.Generator) -> Any:
+    def choose(self, phi: np.ndarray, tau: float, rng: np.random.Generator,
+               values: np.ndarray | None = None) -> Any:
         """An action drawn by the approximator's Boltzmann policy at temperature tau."""
         ...
 
@@ -82,11 +90,19 @@ def boltzmann_index(values: np.ndarray, tau: float, rng: np.random.Generator) ->
 
 def clip_norm(g: np.ndarray, max_norm: float | None) -> np.ndarray:
     """In place: scale g so that ||g||_2 <= max_norm (SkyAI GradientMax, docs/algorithms.md §3)."""
+    clipped_norm(g, max_norm)
+    return g
+
+
+def clipped_norm(g: np.ndarray, max_norm: float | None) -> float:
+    """:func:`clip_norm` in place; returns ||g||_2 as computed before the clip, or inf when no
+    clip applies (a bound on max_i |g_i| after it, with ``max_norm``, see qlambda.py)."""
     if max_norm is not None and max_norm > 0.0:
         norm = float(np.sqrt(np.dot(g, g)))
         if norm > max_norm:
             g *= max_norm / norm
-    return g
+        return norm
+    return math.inf
 
 
 def load_into(dst: np.ndarray, src: Any, name: str) -> None:

@@ -46,6 +46,8 @@ class LinearDiscreteAVF:
         """(A,) Q(x, .)."""
         return self.theta @ phi
 
+    values = action_values  # the approximator protocol's name
+
     def value(self, phi: np.ndarray) -> float:
         return float(np.max(self.theta @ phi))
 
@@ -63,13 +65,15 @@ class LinearDiscreteAVF:
         g[a] = phi
         return out
 
-    def evaluate(self, phi: np.ndarray, a: int, grad_out: np.ndarray) -> tuple[float, float]:
-        qa = self.theta @ phi
+    def evaluate(self, phi: np.ndarray, a: int, grad_out: np.ndarray,
+                 values: np.ndarray | None = None) -> tuple[float, float]:
+        qa = self.theta @ phi if values is None else values
         self.grad(phi, a, grad_out)
         return float(qa[a]), float(qa.max())
 
-    def choose(self, phi: np.ndarray, tau: float, rng: np.random.Generator) -> int:
-        return boltzmann_index(self.theta @ phi, tau, rng)
+    def choose(self, phi: np.ndarray, tau: float, rng: np.random.Generator,
+               values: np.ndarray | None = None) -> int:
+        return boltzmann_index(self.theta @ phi if values is None else values, tau, rng)
 
     def constrain(self) -> None:
         """No constraint on a linear AVF."""

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -24,6 +25,8 @@ SIGMA_IGNORE = 500.0
 _BATCH_ROWS = 256
 
 StateDims = slice | Sequence[int] | np.ndarray
+#: The quadratic forms (x - mu_k)^T Lambda_k (x - mu_k) of full inverse covariances.
+_QUAD = "nkd,kde,nke->nk"
 
 
 def _readonly(a: np.ndarray) -> np.ndarray:
@@ -62,6 +65,7 @@ class NGnet:
     inv_sigma_diag: np.ndarray | None = None
     inv_sigma: np.ndarray | None = None
     _half_logdet: np.ndarray = field(init=False, repr=False)
+    _paths: dict[int, list[Any]] = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         mu = _readonly(self.mu)
@@ -124,8 +128,22 @@ class NGnet:
             quad = (diff * diff * self.inv_sigma_diag[None, :, :]).sum(axis=-1)
         else:
             assert self.inv_sigma is not None
-            quad = np.einsum("nkd,kde,nke->nk", diff, self.inv_sigma, diff, optimize=True)
+            quad = np.einsum(_QUAD, diff, self.inv_sigma, diff,
+                             optimize=self._quad_path(diff.shape[0]))
         return self._half_logdet[None, :] - 0.5 * quad
+
+    def _quad_path(self, rows: int) -> list[Any]:
+        """``np.einsum``'s optimize=True contraction order of the quadratic form for ``rows``
+        states, found once per row count (the search costs more than the contraction at K=600,
+        and the same order gives the same result)."""
+        path = self._paths.get(rows)
+        if path is None:
+            k, n = self.mu.shape
+            assert self.inv_sigma is not None  # only full inverse covariances have one
+            diff = np.empty((rows, k, n))  # the shapes of the operands
+            path = self._paths[rows] = np.einsum_path(_QUAD, diff, self.inv_sigma, diff,
+                                                      optimize=True)[0]
+        return path
 
     def features_batch(self, X: np.ndarray) -> np.ndarray:  # noqa: N803
         """(N, K) phi(x) for each row of X: softmax of log G_k (docs/algorithms.md §1)."""
@@ -137,8 +155,9 @@ class NGnet:
         return out
 
     def features(self, x: np.ndarray) -> np.ndarray:
-        """(K,) phi(x) of one state x (the full configuration state; ``dims`` are read)."""
-        return self.features_batch(np.asarray(x, dtype=float)[None, :])[0]
+        """(K,) phi(x) of one state x (the full configuration state; ``dims`` are read): the
+        row of ``features_batch``, without its batching."""
+        return _softmax_rows(self.log_gaussians_batch(np.asarray(x, dtype=float)[None, :]))[0]
 
     # ----------------------------------------------------- DCOB neighbourhood
     def positions_of(self, state_dims: StateDims) -> np.ndarray:

@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from lsf.learners.approximator import ActionValueApproximator, clip_norm
+from lsf.learners.approximator import ActionValueApproximator, clipped_norm
 from lsf.learners.schedules import AlphaForm, alpha_schedule, tau_schedule
 
 
@@ -58,14 +58,21 @@ class QLambdaConfig:
 #: The episode buffers between episodes (read-only, empty).
 NO_EPISODE = np.empty(0)
 NO_EPISODE.flags.writeable = False
+#: Relative slack of the bounds on |g_i| and |e_i| (rounding: at most n u, u = 2^-53, in the
+#: norm of n values, and (1 + u)^2 per trace update; 1e-6 covers n up to 4e9).
+_BOUND_SLACK = 1.0 + 1e-6
+
+_DAXPY: list[Any] = []  # scipy's BLAS daxpy, on first use (scipy.linalg costs start-up 0.3 s)
 
 
 def _axpy(a: float, x: np.ndarray, y: np.ndarray) -> None:
     """y += a x in place, without a temporary of x's size (BLAS daxpy)."""
-    from scipy.linalg.blas import daxpy  # here: scipy.linalg costs `lsf` start-up 0.3 s
+    if not _DAXPY:
+        from scipy.linalg.blas import daxpy
 
+        _DAXPY.append(daxpy)
     if a != 0.0:
-        daxpy(x, y, a=a)
+        _DAXPY[0](x, y, a=a)
 
 
 class PengQLambda:
@@ -93,6 +100,11 @@ class PengQLambda:
         self.trace: np.ndarray = NO_EPISODE
         self._g_old: np.ndarray = NO_EPISODE
         self._g_new: np.ndarray = NO_EPISODE
+        #: upper bounds on max |e_i| over the clamped part and on max |g_i| of g_old, g_new
+        #: (inf: unknown), so that the clamp, a no-op below trace_max, runs only when it can
+        #: change something (it is a pass over every parameter, see td_update)
+        self._trace_bound = math.inf
+        self._g_old_bound = self._g_new_bound = math.inf
         self.q_old = 0.0
         self.v_old = 0.0
         self.action: Any = None  # the action being executed (chosen at the last decision)
@@ -131,6 +143,7 @@ class PengQLambda:
         self.trace = np.zeros(n)
         self._g_old = np.empty(n)
         self._g_new = np.empty(n)
+        self._trace_bound = 0.0
         self.in_episode = True
         return self.select(phi0, rng)
 
@@ -145,11 +158,13 @@ class PengQLambda:
         parameters). ``reward`` is the sum over the finished action. Returns a'."""
         self._require_episode()
         approx = self.approx
-        a_next = approx.choose(phi_next, self.tau, rng)
-        q_next, v_next = approx.evaluate(phi_next, a_next, self._g_new)
-        clip_norm(self._g_new, self.grad_max)
+        values = approx.values(phi_next)  # once for both: the parameters are the same
+        a_next = approx.choose(phi_next, self.tau, rng, values=values)
+        q_next, v_next = approx.evaluate(phi_next, a_next, self._g_new, values=values)
+        self._g_new_bound = self._grad_bound(clipped_norm(self._g_new, self.grad_max))
         self.td_update(reward, v_next, duration)
         self._g_old, self._g_new = self._g_new, self._g_old
+        self._g_old_bound = self._g_new_bound
         self.q_old, self.v_old, self.action = q_next, v_next, a_next
         return a_next
 
@@ -184,11 +199,19 @@ class PengQLambda:
     def select(self, phi: np.ndarray, rng: np.random.Generator) -> Any:
         """Choose a at x with the current parameters; store Qold, Vold, g_old = clip(grad)."""
         self._require_episode()
-        a = self.approx.choose(phi, self.tau, rng)
-        self.q_old, self.v_old = self.approx.evaluate(phi, a, self._g_old)
-        clip_norm(self._g_old, self.grad_max)
+        values = self.approx.values(phi)  # once for both: the parameters are the same
+        a = self.approx.choose(phi, self.tau, rng, values=values)
+        self.q_old, self.v_old = self.approx.evaluate(phi, a, self._g_old, values=values)
+        self._g_old_bound = self._grad_bound(clipped_norm(self._g_old, self.grad_max))
         self.action = a
         return a
+
+    def _grad_bound(self, norm: float) -> float:
+        """A bound on max_i |g_i| of a gradient after clipped_norm gave ``norm`` (inf: none)."""
+        if not math.isfinite(norm):  # no clip (clipped_norm gives inf), or NaN
+            return math.inf
+        assert self.grad_max is not None  # a finite norm: the clip applied
+        return min(norm, self.grad_max) * _BOUND_SLACK
 
     def td_update(self, reward: float, v_next: float, duration: float | None = None) -> float:
         """Peng's update with the stored (Qold, Vold, g_old) and target R + gamma Vn (§4).
@@ -204,11 +227,17 @@ class PengQLambda:
         _axpy(alpha * d_v, e, params)
         _axpy(alpha * d_q, g, params)
         # e <- gamma lam (e + g_old), then the replacing-trace clamp
+        decay = gamma * self.config.lam
         e += g
-        e *= gamma * self.config.lam
+        e *= decay
         if self.trace_max is not None and math.isfinite(self.trace_max):
-            sl = e[self.approx.trace_slice]
-            np.clip(sl, -self.trace_max, self.trace_max, out=sl)
+            # |e_i| <= (|e_i| + |g_i|) |gamma lam| (rounding aside): the clamp is skipped while
+            # that bound stays below trace_max (it could change nothing; NaN stays NaN)
+            self._trace_bound = (self._trace_bound + self._g_old_bound) * abs(decay) * _BOUND_SLACK
+            if not self._trace_bound <= self.trace_max:
+                sl = e[self.approx.trace_slice]
+                np.clip(sl, -self.trace_max, self.trace_max, out=sl)
+                self._trace_bound = self.trace_max
         self.approx.constrain()
         self.td_error = d_q
         return d_q
@@ -243,6 +272,7 @@ class PengQLambda:
             self.trace = np.array(state["trace"], dtype=float).reshape(n)
             self._g_old = np.array(state["g_old"], dtype=float).reshape(n)
             self._g_new = np.empty(n)
+            self._trace_bound = self._g_old_bound = self._g_new_bound = math.inf
             self.q_old = float(state["q_old"])
             self.v_old = float(state["v_old"])
             a = np.asarray(state["action"])

@@ -156,10 +156,14 @@ class WireFitting:
         """(W,) q_i(x) = theta_i^T phi(x)."""
         return self.theta @ phi
 
-    def interpolate(self, phi: np.ndarray, a: np.ndarray) -> Interpolation:
+    values = wire_values  # the approximator protocol's name
+
+    def interpolate(self, phi: np.ndarray, a: np.ndarray,
+                    values: np.ndarray | None = None) -> Interpolation:
         """The interpolator at (x, a) (docs/algorithms.md §3):
-        D_i = ||a - U_i||^2 + c (q_max - q_i) + eps, Q = (sum_i q_i/D_i) / (sum_i 1/D_i)."""
-        q = self.theta @ phi
+        D_i = ||a - U_i||^2 + c (q_max - q_i) + eps, Q = (sum_i q_i/D_i) / (sum_i 1/D_i).
+        ``values``: q = wire_values(phi) if already computed with these parameters."""
+        q = self.theta @ phi if values is None else values
         m = int(np.argmax(q))
         diff = self.U - np.asarray(a, dtype=float)
         if self.metric is None:
@@ -222,8 +226,9 @@ class WireFitting:
         w, k = self.theta.shape
         return g[: w * k].reshape(w, k), g[w * k :].reshape(self.U.shape)
 
-    def evaluate(self, phi: np.ndarray, a: np.ndarray, grad_out: np.ndarray) -> tuple[float, float]:
-        it = self.interpolate(phi, a)
+    def evaluate(self, phi: np.ndarray, a: np.ndarray, grad_out: np.ndarray,
+                 values: np.ndarray | None = None) -> tuple[float, float]:
+        it = self.interpolate(phi, a, values)
         self._grad_from(phi, a, it, grad_out)
         return it.value, float(it.q[it.m])
 
@@ -232,13 +237,15 @@ class WireFitting:
         """(W,) pi(i) ∝ exp((q_i - q_max)/tau) (§3 Exploration)."""
         return boltzmann_probabilities(self.theta @ phi, tau)
 
-    def boltzmann(self, phi: np.ndarray, tau: float, rng: np.random.Generator) -> int:
+    def boltzmann(self, phi: np.ndarray, tau: float, rng: np.random.Generator,
+                  values: np.ndarray | None = None) -> int:
         """A wire index i ~ pi(i) ∝ exp((q_i - q_max)/tau); no action noise (§3)."""
-        return boltzmann_index(self.theta @ phi, tau, rng)
+        return boltzmann_index(self.theta @ phi if values is None else values, tau, rng)
 
-    def choose(self, phi: np.ndarray, tau: float, rng: np.random.Generator) -> np.ndarray:
+    def choose(self, phi: np.ndarray, tau: float, rng: np.random.Generator,
+               values: np.ndarray | None = None) -> np.ndarray:
         """The action a = U_i (a copy, (1+D,)) of a Boltzmann-drawn wire i."""
-        return self.U[self.boltzmann(phi, tau, rng)].copy()
+        return self.U[self.boltzmann(phi, tau, rng, values)].copy()
 
     # ------------------------------------------------------------------ constraint
     def constrain(self) -> None:
