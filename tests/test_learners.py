@@ -291,6 +291,36 @@ def test_qlambda_update_follows_the_pseudo_code() -> None:
     np.testing.assert_allclose(avf.theta, theta, rtol=1e-12, atol=1e-12)
 
 
+def test_blocked_update_and_skipped_clamp_give_the_whole_vector_bits(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """td_update's block-by-block passes and its clamp skipped below trace_max (bounded |e|)
+    give, bit for bit, what one pass per operation over the whole vectors and the clamp at
+    every update give (the code before both)."""
+    from lsf.learners import qlambda
+
+    rng0 = np.random.default_rng(11)
+    k, n_i = 200, 3  # 200 x 600 + 600 x 4 parameters: several blocks and a ragged last one
+    centres = rng0.uniform(-1, 1, (k, 3))
+    phis = [random_phi(rng0, k) for _ in range(8)]
+    rewards = rng0.normal(size=8)
+
+    def run(block: int, slack: float, trace_max: float | None) -> tuple[bytes, bytes]:
+        monkeypatch.setattr(qlambda, "TD_BLOCK", block)
+        monkeypatch.setattr(qlambda, "_BOUND_SLACK", slack)
+        wf = WireFitting.from_dcob(centres, np.full(k, 0.3), ((0.05, 0.1),) * n_i)
+        learner = PengQLambda(wf, QLambdaConfig(trace_max=trace_max))
+        rng = np.random.default_rng(3)
+        learner.start_episode(phis[0], rng)
+        for phi, r in zip(phis[1:], rewards, strict=False):
+            learner.step(float(r), phi, rng, duration=0.1)
+        return wf.params.tobytes(), learner.trace.tobytes()
+
+    assert k * n_i * (k + 4) > 3 * qlambda.TD_BLOCK
+    for trace_max in (None, 0.05):  # WF's 1e10 (never reached) and one that clamps
+        fast = run(qlambda.TD_BLOCK, qlambda._BOUND_SLACK, trace_max)
+        assert fast == run(1 << 40, math.inf, trace_max)  # one block; bound inf: clamp always
+
+
 def test_terminal_goal_uses_zero_next_value() -> None:
     rng = np.random.default_rng(8)
     phi0, phi1, phi_end = (random_phi(rng, 4) for _ in range(3))

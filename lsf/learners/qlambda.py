@@ -62,6 +62,12 @@ NO_EPISODE.flags.writeable = False
 #: norm of n values, and (1 + u)^2 per trace update; 1e-6 covers n up to 4e9).
 _BOUND_SLACK = 1.0 + 1e-6
 
+#: Elements per block of td_update's four elementwise passes over (params, e, g_old): 3 x 256
+#: KiB, in cache from one pass to the next (16-DoF modules have 1.1 M parameters). A multiple
+#: of every BLAS daxpy unroll, so that each element takes the kernel path it takes on the whole
+#: vector (the same bits; tests/test_learners.py).
+TD_BLOCK = 1 << 15
+
 _DAXPY: list[Any] = []  # scipy's BLAS daxpy, on first use (scipy.linalg costs start-up 0.3 s)
 
 
@@ -73,6 +79,11 @@ def _axpy(a: float, x: np.ndarray, y: np.ndarray) -> None:
         _DAXPY.append(daxpy)
     if a != 0.0:
         _DAXPY[0](x, y, a=a)
+
+
+def _blocks(n: int) -> list[slice]:
+    """[0, n) in slices of TD_BLOCK elements."""
+    return [slice(start, start + TD_BLOCK) for start in range(0, n, TD_BLOCK)]
 
 
 class PengQLambda:
@@ -223,13 +234,15 @@ class PengQLambda:
         d_v = target - self.v_old  # state-value TD error (Peng)
         d_q = target - self.q_old  # action TD error
         params, e, g = self.approx.params, self.trace, self._g_old
-        # params += alpha dV e + alpha dQ g_old
-        _axpy(alpha * d_v, e, params)
-        _axpy(alpha * d_q, g, params)
-        # e <- gamma lam (e + g_old), then the replacing-trace clamp
-        decay = gamma * self.config.lam
-        e += g
-        e *= decay
+        a_v, a_q, decay = alpha * d_v, alpha * d_q, gamma * self.config.lam
+        for block in _blocks(params.size):  # elementwise: by blocks, each stays in cache
+            p_b, e_b, g_b = params[block], e[block], g[block]
+            # params += alpha dV e + alpha dQ g_old
+            _axpy(a_v, e_b, p_b)
+            _axpy(a_q, g_b, p_b)
+            # e <- gamma lam (e + g_old), then (below) the replacing-trace clamp
+            e_b += g_b
+            e_b *= decay
         if self.trace_max is not None and math.isfinite(self.trace_max):
             # |e_i| <= (|e_i| + |g_i|) |gamma lam| (rounding aside): the clamp is skipped while
             # that bound stays below trace_max (it could change nothing; NaN stays NaN)
