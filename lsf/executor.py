@@ -95,9 +95,10 @@ def execute(
         t_end = abbreviated_end(t_total, d_n, float(np.linalg.norm(q_trg - q0)), abbreviation_scale)
     n = n_control_steps(t_total, t_end, dt)
     c_u = dof.C_U
-    # the 17 PD targets of each control step, each row C_U q_ref(k dt) as one matrix-vector
-    # product (as one matrix product they could differ in the sign of a zero)
-    targets = np.array([c_u @ q_ref for q_ref in references(q0, q_trg, t_total, n, dt)])
+    # the 17 PD targets C_U q_ref(k dt) of each control step k: a stack of matrix-vector
+    # products (numpy's gemv for each, as c_u @ q_ref row by row; one matrix product could
+    # differ in the sign of a zero, tests/test_tasks_dcob.py)
+    targets = np.matmul(c_u, references(q0, q_trg, t_total, n, dt)[:, :, None])[:, :, 0]
     task.begin_action(sim)
     sim.step_controls(targets, spc, task.on_step)
     return ActionResult(task.end_action(sim), n * dt, n)

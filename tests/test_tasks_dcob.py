@@ -56,6 +56,21 @@ def test_an_actions_references_are_the_reference_at_each_control_step_bit_for_bi
     assert same.tobytes() == np.asarray(q0)[None, :].tobytes()
 
 
+def test_the_stacked_pd_targets_are_c_u_times_each_reference_bit_for_bit() -> None:
+    """lsf.executor's one stacked product gives C_U @ q_ref row by row, zero signs included."""
+    from robot.dof import DOF_CONFIGS
+
+    rng = np.random.default_rng(6)
+    for d in DOF_CONFIGS:
+        c_u = dof_config(d).C_U
+        refs = rng.uniform(-3, 3, (400, d))
+        refs[rng.random(refs.shape) < 0.2] = 0.0
+        refs[rng.random(refs.shape) < 0.2] = -0.0
+        refs[::3] = -np.abs(refs[::3])
+        stacked = np.matmul(c_u, refs[:, :, None])[:, :, 0]
+        assert stacked.tobytes() == np.array([c_u @ r for r in refs]).tobytes()
+
+
 def test_control_steps_ceil_unabbreviated_and_cut_by_abbreviation() -> None:
     dt = 0.005
     assert n_control_steps(0.1, 0.1, dt) == 20
