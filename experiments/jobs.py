@@ -52,6 +52,12 @@ class Job:
     def log(self) -> Path:
         return log_path(Path(self.path))
 
+    @property
+    def key(self) -> Any:
+        """What the pool's tracker (experiments.pool.Tracker) is told of this job: its seed;
+        a job type whose seeds may repeat in one pool gives its own key."""
+        return self.seed
+
 
 @dataclass(frozen=True)
 class JobResult:

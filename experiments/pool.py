@@ -28,11 +28,12 @@ EXIT_GRACE = 30.0  # [s] a worker may take to exit after reporting its outcome
 
 
 class Tracker(Protocol):
-    """What the pool tells its caller (experiments.parallel's tracker)."""
+    """What the pool tells its caller (experiments.parallel's tracker), of each job by its
+    ``Job.key`` (the seed, unless the job type says otherwise)."""
 
-    def started(self, seed: int) -> None: ...
-    def finished(self, seed: int, result: Any) -> None: ...
-    def not_started(self, seeds: Sequence[int]) -> None: ...
+    def started(self, key: Any) -> None: ...
+    def finished(self, key: Any, result: Any) -> None: ...
+    def not_started(self, keys: Sequence[Any]) -> None: ...
     def maybe_status(self) -> None: ...
     def echo(self, line: str) -> None: ...
 
@@ -131,13 +132,13 @@ def run_pool(jobs: Sequence[Job], workers: int, tracker: Tracker, stop: StopSign
         while queue or children:
             while queue and len(children) < workers and not stop.count:
                 children.append(_start(ctx, queue.pop(0)))
-                tracker.started(children[-1].job.seed)
+                tracker.started(children[-1].job.key)
             line = stop.announce(announced)
             if line:
                 tracker.echo(line)
                 announced = stop.count
             if stop.count and queue:
-                tracker.not_started([job.seed for job in queue])
+                tracker.not_started([job.key for job in queue])
                 queue.clear()
             _forward(children, stop)
             wait([c.conn for c in children] + [c.proc.sentinel for c in children], timeout=POLL)
@@ -152,7 +153,7 @@ def run_pool(jobs: Sequence[Job], workers: int, tracker: Tracker, stop: StopSign
                 child.receive()
                 children.remove(child)
                 child.conn.close()
-                tracker.finished(child.job.seed,
+                tracker.finished(child.job.key,
                                  lambda c=child: c.result(stopping=stop.count > 0))
             tracker.maybe_status()
     finally:

@@ -91,9 +91,9 @@ def run_ray(jobs: Sequence[Job], tracker: Tracker, stop: StopSignals) -> None:
     """One Ray task per run (Ray connected), until all are done or ``stop`` says."""
     ray = ray_module()
     task = ray.remote(num_cpus=1, runtime_env={"env_vars": BLAS_ENV})(run_seed)
-    refs = {task.remote(job): job.seed for job in jobs}
-    for seed in refs.values():
-        tracker.started(seed)
+    refs = {task.remote(job): job.key for job in jobs}
+    for key in refs.values():
+        tracker.started(key)
     pending = list(refs)
     announced = 0
     try:
