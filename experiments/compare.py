@@ -71,7 +71,7 @@ def parse_agents(text: str) -> list[Agent]:
 @dataclass(frozen=True)
 class AgentJob(Job):
     """A pool job (experiments.jobs.Job) of one agent: the single-LS agent's ``ls`` and
-    ``dof`` on top of the seed's run."""
+    ``dof`` on top of the seed's run. Its ``key``, as the pool reports it: "fusion s0"."""
 
     ls: str = "fusion"
     dof: int = 3
@@ -81,6 +81,10 @@ class AgentJob(Job):
                       ls=self.ls, dof=self.dof,
                       physics=PhysicsConfig(step_function=self.step_function))
 
+    @property
+    def key(self) -> str:
+        return f"{Agent(self.ls, self.dof).name} s{self.seed}"
+
 
 def run_file(out_dir: Path, task: str, agent: Agent, seed: int) -> Path:
     return Path(out_dir) / f"{task}-{agent.tag}-s{seed}.h5"
@@ -88,35 +92,41 @@ def run_file(out_dir: Path, task: str, agent: Agent, seed: int) -> Path:
 
 # ----------------------------------------------------------------------------- running
 class _Tracker:
-    """One agent's runs as the pool reports them (experiments.pool.Tracker)."""
+    """The runs of every agent as one pool reports them (experiments.pool.Tracker), each by
+    its job's key ("scratch:3 s1")."""
 
-    def __init__(self, agent: Agent, jobs: Sequence[Job], echo: Echo) -> None:
-        self.agent, self.echo = agent, echo
-        self.jobs = {job.seed: job for job in jobs}
+    def __init__(self, jobs: Sequence[AgentJob], echo: Echo) -> None:
+        self.echo = echo
+        self.jobs = {job.key: job for job in jobs}
         self.failures: list[str] = []
-        self.stopped: list[str] = []
+        self._stopped: list[str] = []
 
-    def started(self, seed: int) -> None:
-        self.echo(f"{self.agent.name} s{seed}: started ({self.jobs[seed].log})")
+    @property
+    def stopped(self) -> list[str]:
+        """The stopped and the not started runs, in the pool's order."""
+        order = list(self.jobs)
+        return sorted(self._stopped, key=order.index)
 
-    def not_started(self, seeds: Sequence[int]) -> None:
-        self.stopped += [f"{self.agent.name} s{s}" for s in seeds]
+    def started(self, key: str) -> None:
+        self.echo(f"{key}: started ({self.jobs[key].log})")
 
-    def finished(self, seed: int, result: Callable[[], JobResult]) -> None:
-        label = f"{self.agent.name} s{seed}"
+    def not_started(self, keys: Sequence[str]) -> None:
+        self._stopped += keys
+
+    def finished(self, key: str, result: Callable[[], JobResult]) -> None:
         try:
             res = result()
         except RunStopped:
-            self.stopped.append(label)
-            self.echo(f"{label}: stopped, checkpointed")
+            self._stopped.append(key)
+            self.echo(f"{key}: stopped, checkpointed")
             return
         except Exception as e:  # the run's error, or its worker's death
             kind = "" if isinstance(e, WorkerError) else f"{type(e).__name__}: "
             first = (str(e).strip().splitlines() or [""])[0]
-            self.failures.append(f"{label} failed: {kind}{first} (see {self.jobs[seed].log})")
+            self.failures.append(f"{key} failed: {kind}{first} (see {self.jobs[key].log})")
             self.echo(self.failures[-1])
             return
-        self.echo(f"{label}: done, {res.episodes} episodes in {res.wall_s:.0f} s: {res.path}")
+        self.echo(f"{key}: done, {res.episodes} episodes in {res.wall_s:.0f} s: {res.path}")
 
     def maybe_status(self) -> None:
         pass  # each run's log has its per-episode lines
@@ -145,9 +155,12 @@ def run_agents(
     command: str = "",
     echo: Echo = print,
 ) -> dict[str, list[Path]]:
-    """Run every (agent, seed) pair (``jobs`` at a time, or on Ray), skipping finished runs;
-    the run files per agent name. Raises CompareError / ValueError before any run on bad
-    input, RunsIncomplete after the runs if some failed or stopped."""
+    """Run every (agent, seed) pair as one pool (``jobs`` at a time, or on Ray), skipping
+    finished runs, seed-major (fusion s0, scratch:3 s0, fusion s1, ...: the cores stay busy
+    across agents, and a comparison stopped early has every agent on the same seeds, but for
+    the seed in progress); the run files per agent name, in the order of ``seeds``. Raises
+    CompareError / ValueError before any run on bad input, RunsIncomplete after the runs if
+    some failed or stopped."""
     from experiments.pool import run_pool
     from experiments.ray_runs import ray_connect, ray_module, run_ray
     from experiments.stopping import StopSignals
@@ -161,11 +174,11 @@ def run_agents(
     if not agents or not seeds:
         raise CompareError("give at least one agent and one seed")
     out_dir = Path(out_dir).resolve()
-    batches: list[tuple[Agent, list[AgentJob]]] = []
-    paths: dict[str, list[Path]] = {}
-    for agent in agents:
-        todo = []
-        for seed in seeds:
+    paths: dict[str, list[Path]] = {
+        agent.name: [run_file(out_dir, task, agent, seed) for seed in seeds] for agent in agents}
+    todo: list[AgentJob] = []
+    for seed in seeds:  # seed-major: a comparison stopped early has every agent on its seeds
+        for agent in agents:
             path = run_file(out_dir, task, agent, seed)
             job = AgentJob(seed, str(path), preset_name, task, episodes, step_function,
                            checkpoint_every, command or f"lsf compare {task}", agent.ls,
@@ -174,38 +187,26 @@ def run_agents(
             check_same_run(path, config)  # a foreign run in the way: ValueError, nothing run
             if not is_finished(path, config):
                 todo.append(job)
-            paths.setdefault(agent.name, []).append(path)
-        batches.append((agent, todo))
-    n_todo = sum(len(t) for _, t in batches)
     n_all = len(agents) * len(seeds)
     echo(f"{n_all} runs of {task} ({len(agents)} agents x {len(seeds)} seeds, preset "
-         f"{preset_name}, {step_function}, {episodes or 'preset'} episodes): {n_all - n_todo} "
-         f"finished, {n_todo} to run; run files and logs in {out_dir}")
-    if not n_todo:
+         f"{preset_name}, {step_function}, {episodes or 'preset'} episodes): "
+         f"{n_all - len(todo)} finished, {len(todo)} to run; run files and logs in {out_dir}")
+    if not todo:
         return paths
     out_dir.mkdir(parents=True, exist_ok=True)
     stop = StopSignals()
-    trackers: list[_Tracker] = []
+    tracker = _Tracker(todo, echo)
     connected = ray_connect(ray_address, jobs) if ray_address is not None else False
     try:
         with stop.installed():
-            for agent, todo in batches:
-                if not todo:
-                    continue
-                tracker = _Tracker(agent, todo, echo)
-                trackers.append(tracker)
-                if stop.count:
-                    tracker.not_started([j.seed for j in todo])
-                elif ray_address is not None:
-                    run_ray(todo, tracker, stop)  # type: ignore[arg-type]
-                else:
-                    workers = min(jobs or os.cpu_count() or 1, len(todo))
-                    run_pool(todo, workers, tracker, stop)  # type: ignore[arg-type]
+            if ray_address is not None:
+                run_ray(todo, tracker, stop)
+            else:
+                run_pool(todo, min(jobs or os.cpu_count() or 1, len(todo)), tracker, stop)
     finally:
         if connected:
             ray_module().shutdown()
-    failures = [f for t in trackers for f in t.failures]
-    stopped = [s for t in trackers for s in t.stopped]
+    failures, stopped = tracker.failures, tracker.stopped
     if failures or stopped:
         parts = failures + ([f"{', '.join(stopped)} stopped, checkpointed"] if stopped else [])
         interrupted = bool(stopped) and not failures

@@ -7,7 +7,7 @@ and the seed (e.g. the budget), or a run that is not finished.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -41,7 +41,7 @@ def _first_difference(a: Any, b: Any, prefix: str = "") -> str:
     return "" if a == b else f"{prefix} ({a!r} vs {b!r})"
 
 
-def load_curves(paths: dict[str, Sequence[Path]]) -> tuple[list[Curves], dict[str, Any]]:
+def load_curves(paths: Mapping[str, Sequence[Path]]) -> tuple[list[Curves], dict[str, Any]]:
     """Each agent's R curves and the configuration the runs share; CompareError (one line) for
     an unreadable file, a run that is not finished, or runs that differ in anything but the
     agent and the seed (step function, preset, task, budget, any parameter)."""

@@ -45,6 +45,11 @@ def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
     per agent the final R (mean, 95 % CI across seeds), its IQM and the episodes until the
     moving mean of R first exceeds the threshold.
 
+    The runs are the jobs of one pool (--jobs at a time, or Ray), seed-major: fusion s0,
+    scratch:3 s0, fusion s1, ...; a comparison stopped early has every agent on the same
+    seeds, but for the seed in progress. SIGTERM, SIGINT or SIGHUP stop the runs after their
+    episode in progress, checkpointed (exit 143, 130, 129); a failed run exits 1.
+
     Resumable: rerun the same command after a stop; finished runs are skipped, the others
     continue from their checkpoints."""
     from experiments.compare import CompareError, RunsIncomplete, parse_agents, run_agents

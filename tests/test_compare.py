@@ -4,6 +4,9 @@ comparison end to end through the run pool (real runs)."""
 from __future__ import annotations
 
 import json
+import os
+import signal
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +14,15 @@ import pytest
 from click.testing import CliRunner
 from scipy import stats
 
-from experiments.compare import Agent, AgentJob, CompareError, parse_agents
+from experiments.compare import (
+    Agent,
+    AgentJob,
+    CompareError,
+    RunsIncomplete,
+    parse_agents,
+    run_agents,
+    run_file,
+)
 from experiments.compare_curves import Curves, load_curves
 from experiments.compare_stats import (
     bootstrap_ci,
@@ -41,6 +52,7 @@ def test_agent_job_config_is_the_agents_run() -> None:
     c = job.config()
     assert (c.ls, c.dof, c.seed, c.episodes, c.physics.step_function) == ("scratch", 5, 2, 6,
                                                                           "quick")
+    assert job.key == "scratch:5 s2"  # what the pool reports it by
 
 
 def test_moving_mean_and_episodes_to_threshold() -> None:
@@ -65,6 +77,7 @@ def test_confidence_intervals() -> None:
     five = np.array([1.0, 2.0, 3.0, 4.0, 10.0])
     ci5, how5 = mean_ci(five)
     assert "bootstrap over 5 seeds" in how5
+    assert ci5 is not None
     assert ci5[0] < five.mean() < ci5[1]
     assert five.min() <= ci5[0] and ci5[1] <= five.max()
     assert mean_ci(five) == (ci5, how5)  # a fixed bootstrap seed: the same interval
@@ -143,9 +156,18 @@ def test_smoke_comparison_end_to_end(tmp_path: Path) -> None:
     skips the finished runs and writes the same table."""
     out = tmp_path / "D"
     args = ["compare", "crawl", "--preset", "smoke", "--agents", "fusion,scratch:3",
-            "--seeds", "0-1", "--out", str(out)]
+            "--seeds", "0-1", "--out", str(out), "--jobs", "2"]
     res = CliRunner().invoke(cli, args)
     assert res.exit_code == 0, res.output
+    lines = res.output.splitlines()
+    # one pool over every (agent, seed) job, seed-major: scratch:3 s0 shares the cores with
+    # fusion s0 (one pool per agent would start fusion s1 second, and scratch:3 only after)
+    assert _started(lines) == ["fusion s0", "scratch:3 s0", "fusion s1", "scratch:3 s1"]
+    first_done = next(i for i, line in enumerate(lines) if ": done, " in line)
+    assert lines.index(f"scratch:3 s0: started ({out.resolve()}/crawl-scratch-3dof-s0.log)") \
+        < first_done
+    assert sorted(line.split(": done, ")[0] for line in lines if ": done, " in line) == [
+        "fusion s0", "fusion s1", "scratch:3 s0", "scratch:3 s1"]
     for name in ("compare.png", "compare.pdf", "compare.md", "compare.json"):
         assert (out / name).stat().st_size > 0
     table = json.loads((out / "compare.json").read_text())
@@ -165,3 +187,57 @@ def test_smoke_comparison_end_to_end(tmp_path: Path) -> None:
     assert again.exit_code == 0, again.output
     assert "4 finished, 0 to run" in again.output
     assert json.loads((out / "compare.json").read_text()) == table
+
+
+def _started(lines: list[str]) -> list[str]:
+    return [line.split(": started (")[0] for line in lines if ": started (" in line]
+
+
+def _stop_on(line_end: str, sig: int, lines: list[str]) -> Callable[[str], None]:
+    """An echo that keeps the lines and sends ``sig`` to this process (the one of the pool,
+    as a terminal or a scheduler would) when a line ends with ``line_end``."""
+
+    def echo(line: str) -> None:
+        lines.append(line)
+        if line.endswith(line_end):
+            os.kill(os.getpid(), sig)
+
+    return echo
+
+
+AGENTS = [Agent("fusion"), Agent("scratch", 3)]
+
+
+@pytest.mark.integration
+def test_a_stop_names_every_agent_and_seed_in_the_pools_order(tmp_path: Path) -> None:
+    """SIGTERM once fusion s0 started (real pool, smoke runs): it stops (before its first
+    episode, or after its episode in progress, checkpointed), the others are not started,
+    the message lists them seed-major, and the exit code is 143."""
+    lines: list[str] = []
+    with pytest.raises(RunsIncomplete) as e:
+        run_agents("crawl", AGENTS, [0, 1], tmp_path, preset_name="smoke", jobs=1,
+                   echo=_stop_on("crawl-fusion-s0.log)", signal.SIGTERM, lines))
+    assert _started(lines) == ["fusion s0"]
+    assert "fusion s0: stopped, checkpointed" in lines
+    assert str(e.value) == ("fusion s0, scratch:3 s0, fusion s1, scratch:3 s1 stopped, "
+                            "checkpointed; rerun the same command to resume them")
+    assert e.value.interrupted and e.value.exit_code == 128 + signal.SIGTERM
+
+
+@pytest.mark.integration
+def test_a_failure_names_its_agent_and_seed(tmp_path: Path) -> None:
+    """fusion s0's worker cannot open its log (a directory is in the way) and dies; the pool
+    goes on with scratch:3 s0, stopped by SIGINT once started: one line each, naming the agent
+    and the seed; exit 1 (a failure, not only a stop)."""
+    fusion_log = run_file(tmp_path, "crawl", AGENTS[0], 0).with_suffix(".log")
+    fusion_log.mkdir()
+    lines: list[str] = []
+    with pytest.raises(RunsIncomplete) as e:
+        run_agents("crawl", AGENTS, [0, 1], tmp_path, preset_name="smoke", jobs=1,
+                   echo=_stop_on("crawl-scratch-3dof-s0.log)", signal.SIGINT, lines))
+    failed = (f"fusion s0 failed: its worker process died (exit code 1) (see {fusion_log})")
+    assert _started(lines) == ["fusion s0", "scratch:3 s0"]
+    assert failed in lines and "scratch:3 s0: stopped, checkpointed" in lines
+    assert str(e.value) == (f"{failed}; scratch:3 s0, fusion s1, scratch:3 s1 stopped, "
+                            "checkpointed; rerun the same command to resume them")
+    assert not e.value.interrupted and e.value.exit_code == 1
