@@ -103,6 +103,13 @@ def plot_curve(run_path: Path, out_png: Path, title: str | None = None, smooth: 
     ax2.set_ylabel("forward displacement [m]")
     ax2.set_xlabel("episode")
     ax1.set_title(title or f"{Path(run_path).stem} ({step_function})")
+    return save_png(fig, out_png)
+
+
+def save_png(fig: Any, out_png: Path) -> Path:
+    """Lay out, write (making the folder) and close a benchmark figure."""
+    import matplotlib.pyplot as plt
+
     fig.tight_layout()
     out_png = Path(out_png)
     out_png.parent.mkdir(parents=True, exist_ok=True)

@@ -19,6 +19,7 @@ from typing import Any
 import numpy as np
 
 from experiments.analysis import LAST_MAZE
+from experiments.bench_learn import save_png
 from experiments.maze_success import MIN_GOALS, final_evaluations
 from experiments.runfile import attr_json, open_run, table_in
 
@@ -325,9 +326,4 @@ def plot_sequence(run_path: Path, out_png: Path, smooth: int = 25) -> Path:
     ax.legend(loc="lower left", fontsize=8)
     ax.set_title(f"{Path(run_path).stem}: preset {config.get('preset')}, seed "
                  f"{config.get('seed')}, {step_function}, {len(ep)}/{config['episodes']} episodes")
-    fig.tight_layout()
-    out_png = Path(out_png)
-    out_png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out_png, dpi=110)
-    plt.close(fig)
-    return out_png
+    return save_png(fig, out_png)
