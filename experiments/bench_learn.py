@@ -54,6 +54,9 @@ def summarize(run_path: Path, window: int = 50) -> dict[str, Any]:
         f"first{window}_displacement_m": _mean(ep["displacement"][:window]),
         f"last{window}_displacement_m": _mean(ep["displacement"][-window:]),
         f"last{window}_duration_s": _mean(ep["duration"][-window:]),
+        #: heading change per episode [rad], left positive (a turn's measure; a crawl's drift)
+        f"first{window}_turn_rad": _mean(ep["turn"][:window]),
+        f"last{window}_turn_rad": _mean(ep["turn"][-window:]),
         "best_R": float(np.max(r)) if n else float("nan"),
         "wall_s_per_episode": _mean(wall),
         "simulated_s_per_episode": _mean(ep["duration"]),
