@@ -97,9 +97,11 @@ PRESETS = ("paper", "short", "smoke")
 #: The smoke preset's HumanoidMaze: every LS gets its chance in a few seconds of CPU.
 SMOKE_SEQUENCE = (("crawl", 16), ("turn-left", 8), ("turn-right", 8), ("maze", 4))
 #: [D] The short preset's HumanoidMaze: the paper's sequence and every paper value, with fewer
-#: primitive and maze episodes (crawl 700, turns 400 each, maze 300), to study the maze stage in
-#: about a quarter of a paper run. Not a paper result.
-SHORT_SEQUENCE = (("crawl", 700), ("turn-left", 400), ("turn-right", 400), ("maze", 300))
+#: crawl and maze episodes (crawl 700, turns 1000 each as in the paper, maze 300), to study the
+#: maze stage in three quarters of a paper run. Not a paper result. The turns were 400 each
+#: until a 1000-episode turn-left run showed a turn learned only at about episode 800
+#: (README "Results so far"); the crawl is learned by about episode 400.
+SHORT_SEQUENCE = (("crawl", 700), ("turn-left", 1000), ("turn-right", 1000), ("maze", 300))
 SEQUENCES = {"paper": PAPER_SEQUENCE, "short": SHORT_SEQUENCE, "smoke": SMOKE_SEQUENCE}
 
 
