@@ -18,7 +18,7 @@ import numpy as np
 from robot import cloop
 from robot.compiled import step_compiled_rows
 from robot.contact import TOUCH_LOG_FLUSH
-from robot.sim import Simulator, StepReward
+from robot.sim import Simulator, StepReward, apply_pd
 
 SHARES = ("world_step", "collide", "pd", "reward", "learner", "record", "other")
 
@@ -32,8 +32,7 @@ def _python_loop_profiled(sim: Simulator, q_target: Sequence[float], n_steps: in
         on_step = on_step.python
     pd = sim.model.pd
     kp, kd, tau_max = pd.kp, pd.kd, pd.tau_max
-    loop = tuple((i, angle, rate, add, float(x)) for i, ((angle, rate, add), x)
-                 in enumerate(zip(sim._pd_loop, q_target, strict=True)))
+    loop = sim.pd_joints(q_target)
     collide, near = sim._space_collide, sim._near
     step, empty = sim._world_step, sim._group_empty
     dt, log, taus, counters = sim.dt, sim._touch_log, sim._taus, sim._counters
@@ -47,14 +46,7 @@ def _python_loop_profiled(sim: Simulator, q_target: Sequence[float], n_steps: in
         collide(None, near)
         if all_phases:
             t1 = cpu()
-        for i, angle, angle_rate, add_torque, target in loop:
-            tau = kp * (target - angle()) - kd * angle_rate()
-            if tau > tau_max:
-                tau = tau_max
-            elif tau < -tau_max:
-                tau = -tau_max
-            add_torque(tau)
-            taus[i] = tau
+        apply_pd(loop, kp, kd, tau_max, taus)
         t2 = cpu()
         w0 = clock()
         step(dt)

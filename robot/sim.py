@@ -34,6 +34,25 @@ __all__ = [
 ]
 
 
+
+#: Per joint: (index, angle(), angle rate(), add torque(tau), target) (Simulator.pd_joints).
+PdJoints = tuple[tuple[int, Callable[[], float], Callable[[], float], Callable[[float], None],
+                       float], ...]
+
+
+def apply_pd(joints: PdJoints, kp: float, kd: float, tau_max: float, taus: list[float]) -> None:
+    """One physics step's explicit PD on every joint (robot/cloop.c does the same):
+    tau = kp (q* - q) - kd dq/dt, clipped to [-tau_max, tau_max], applied and kept in ``taus``."""
+    for i, angle, angle_rate, add_torque, target in joints:
+        tau = kp * (target - angle()) - kd * angle_rate()
+        if tau > tau_max:
+            tau = tau_max
+        elif tau < -tau_max:
+            tau = -tau_max
+        add_torque(tau)
+        taus[i] = tau
+
+
 class Simulator:
     """The humanoid in ODE. ``reset(pose)``, then ``step_control(targets, n)`` repeatedly."""
 
@@ -134,10 +153,7 @@ class Simulator:
             on_step = on_step.python
         pd = self.model.pd
         kp, kd, tau_max = pd.kp, pd.kd, pd.tau_max
-        loop = tuple(
-            (i, angle, rate, add, float(t))
-            for i, ((angle, rate, add), t) in enumerate(zip(self._pd_loop, q_target, strict=True))
-        )
+        loop = self.pd_joints(q_target)
         collide, near = self._space_collide, self._near
         step, empty = self._world_step, self._group_empty
         dt = self.dt
@@ -149,14 +165,7 @@ class Simulator:
         for _ in range(n_steps):
             counters[1] = 0
             collide(None, near)
-            for i, angle, angle_rate, add_torque, target in loop:
-                tau = kp * (target - angle()) - kd * angle_rate()
-                if tau > tau_max:
-                    tau = tau_max
-                elif tau < -tau_max:
-                    tau = -tau_max
-                add_torque(tau)
-                taus[i] = tau
+            apply_pd(loop, kp, kd, tau_max, taus)
             t0 = clock()
             step(dt)
             ode_s += clock() - t0
@@ -170,6 +179,14 @@ class Simulator:
         if len(log) > TOUCH_LOG_FLUSH:
             self.update_contact_filter()
         self._check_divergence()
+
+    def pd_joints(self, q_target: Sequence[float]) -> PdJoints:
+        """Per joint (index, angle, angle rate, add torque, target) for the Python loop's
+        PD (:func:`apply_pd`) while ``q_target`` is held."""
+        return tuple(
+            (i, angle, rate, add, float(t))
+            for i, ((angle, rate, add), t) in enumerate(zip(self._pd_loop, q_target, strict=True))
+        )
 
     def step_controls(
         self,

@@ -21,6 +21,7 @@ order (Dyna-MG: update, plan, then choose with the updated parameters, §5).
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Any
@@ -68,17 +69,18 @@ _BOUND_SLACK = 1.0 + 1e-6
 #: vector (the same bits; tests/test_learners.py).
 TD_BLOCK = 1 << 15
 
-_DAXPY: list[Any] = []  # scipy's BLAS daxpy, on first use (scipy.linalg costs start-up 0.3 s)
+@functools.cache
+def _daxpy() -> Any:
+    """scipy's BLAS daxpy, imported on first use (scipy.linalg costs `lsf` start-up 0.3 s)."""
+    from scipy.linalg.blas import daxpy
+
+    return daxpy
 
 
 def _axpy(a: float, x: np.ndarray, y: np.ndarray) -> None:
     """y += a x in place, without a temporary of x's size (BLAS daxpy)."""
-    if not _DAXPY:
-        from scipy.linalg.blas import daxpy
-
-        _DAXPY.append(daxpy)
     if a != 0.0:
-        _DAXPY[0](x, y, a=a)
+        _daxpy()(x, y, a=a)
 
 
 def _blocks(n: int) -> list[slice]:
