@@ -21,7 +21,7 @@ from multiprocessing.process import BaseProcess
 from typing import Any, Protocol
 
 from experiments.jobs import Job, JobResult, RunStopped, WorkerError
-from experiments.stopping import POLL, StopSignals, ignored_by_children
+from experiments.stopping import POLL, StopSignals, blocked_for_children
 from experiments.worker import BLAS_ENV, child_main
 
 EXIT_GRACE = 30.0  # [s] a worker may take to exit after reporting its outcome
@@ -105,7 +105,7 @@ def _start(ctx: Any, job: Job) -> _Child:
     mine, theirs = ctx.Pipe(duplex=False)
     proc = ctx.Process(target=child_main, args=(job, theirs, os.getpid()),
                        name=f"lsf-run-s{job.seed}", daemon=False)
-    with blas_env(), ignored_by_children():
+    with blas_env(), blocked_for_children():
         proc.start()
     theirs.close()
     return _Child(job, proc, mine)

@@ -14,6 +14,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass, field
+from multiprocessing import resource_tracker
 from typing import Any
 
 SIGNALS = (signal.SIGTERM, signal.SIGINT, signal.SIGHUP)
@@ -66,18 +67,21 @@ class StopSignals:
 
 
 @contextmanager
-def ignored_by_children() -> Iterator[None]:
-    """While a child process is started: it inherits :data:`SIGNALS` ignored, until it installs
-    its own handlers (a stop request reaches it after it said it is ready). This process keeps
-    its requests: they are blocked meanwhile, so delivered right after, not lost."""
+def blocked_for_children() -> Iterator[None]:
+    """While a child process is started: :data:`SIGNALS` are blocked, so the child inherits
+    them blocked (a spawned child keeps its mask through exec) and drops what reached it
+    before it handles stop requests (:func:`experiments.worker.child_main`); a stop request
+    reaches it once it said it is ready. This process keeps its handler: a request that comes
+    meanwhile stays pending and is delivered on unblocking, never lost. (Setting SIG_IGN here
+    instead would discard a request already pending: POSIX drops a pending signal whose action
+    becomes SIG_IGN.) A spawned child needs multiprocessing's resource tracker, which is started
+    before the block: its start unblocks SIGINT and SIGTERM."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
+    resource_tracker.ensure_running()  # first: starting it unblocks SIGINT and SIGTERM
     blocked = signal.pthread_sigmask(signal.SIG_BLOCK, SIGNALS)
-    handlers = {sig: signal.signal(sig, signal.SIG_IGN) for sig in SIGNALS}
     try:
         yield
     finally:
-        for sig, handler in handlers.items():
-            signal.signal(sig, handler)
         signal.pthread_sigmask(signal.SIG_SETMASK, blocked)

@@ -145,9 +145,11 @@ def child_main(job: Job, conn: Connection, parent_pid: int) -> None:
     os.dup2(log, 1)  # what the runner prints (its notes on signals) and any crash's last
     os.dup2(log, 2)  # words go to the run's log, not to the terminal of `lsf reproduce`
     os.close(log)
-    early = EarlyStop()
-    early.install()  # the parent started this process with these signals ignored (and
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)  # blocked, if spawn kept its mask)
+    for sig in STOP_SIGNALS:  # the parent started this process with them blocked: drop
+        signal.signal(sig, signal.SIG_IGN)  # what came while it started (SIG_IGN discards a
+    early = EarlyStop()  # pending signal); the parent forwards its own requests once ready
+    early.install()
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, STOP_SIGNALS)
     if os.getppid() != parent_pid:  # the parent died while this process started
         os._exit(1)
     watch_parent(parent_pid)
