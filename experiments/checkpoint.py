@@ -18,6 +18,8 @@ Format (attribute ``format``): 1 since checksums; a checkpoint without the attri
 (lsf before formats were versioned: it still resumes, unverified). Format 1 carries a SHA-256 digest
 of every dataset, of the metadata and of the episode count (attribute ``digests``, JSON), checked on
 every read: a damaged item is named, and the previous generation is used instead if it is sound.
+Format 2 is format 1 with the recorded poses as the torso's pose and the hinge angles (n, 7 +
+joints) instead of every link's pose (n, links, 7); both layouts are read, in either format.
 """
 
 from __future__ import annotations
@@ -37,7 +39,7 @@ from experiments.digest import digests as _digests
 from experiments.digest import verify as _verify
 from experiments.runfile.writer import write_error_reason
 
-FORMAT = 1  # the format this code writes; it reads 0..FORMAT
+FORMAT = 2  # the format this code writes; it reads 0..FORMAT
 GENERATION_SUFFIX = ".1"  # the previous generation: F.h5.ckpt.1
 
 
@@ -53,7 +55,7 @@ class CheckpointWriteError(OSError):
 class Poses(NamedTuple):
     """One episode's recorded body poses, as kept in a checkpoint."""
 
-    frames: np.ndarray  # (n, links, 7)
+    frames: np.ndarray  # (n, 7 + joints) since format 2; (n, links, 7) before (Recorder.add_poses)
     dt: float
     walls: list[Any]  # top-view segments ((x1, y1), (x2, y2))
 

@@ -2,7 +2,10 @@
 
 Recorded by default: the last maze episode, and in every primitive stage (crawl, turns) the last
 episode of each 100 of that stage (task episodes 99, 199, ...); more with ``--record-poses``.
-Poses are sampled every ``POSE_DT`` of simulated time and stored as float32, compressed.
+Poses are sampled every ``POSE_DT`` of simulated time as the torso's position and quaternion
+and the 17 hinge angles (``Simulator.base_and_angles``: 24 numbers, against 126 for every link's
+pose), stored as float32, compressed; reading expands them to every link's pose by forward
+kinematics (``robot.kinematics.link_poses``, within 0.1 mm of ODE's own).
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ POSE_EVERY = 100  # one episode of each 100 of a primitive stage
 
 @contextmanager
 def sample_poses(sim: Simulator, dt: float = POSE_DT) -> Iterator[list[np.ndarray]]:
-    """Collect ``sim.body_poses()`` at the first control step (the episode's start state) and
+    """Collect ``sim.base_and_angles()`` at the first control step (the episode's start state) and
     then every ``dt`` s of simulated time, by wrapping ``sim.step_control`` on the instance
     for the duration of the block (no cost elsewhere; it reads the state, never changes it).
     The wrapper holds the simulator weakly: no reference cycle through ODE objects."""
@@ -40,10 +43,10 @@ def sample_poses(sim: Simulator, dt: float = POSE_DT) -> Iterator[list[np.ndarra
         assert s is not None
         if clock["t0"] is None:
             clock["t0"] = s.time
-            frames.append(s.body_poses())
+            frames.append(s.base_and_angles())
         step(s, q_target, n_steps, on_step)
         while s.time - clock["t0"] >= clock["k"] * dt - 1e-9:
-            frames.append(s.body_poses())
+            frames.append(s.base_and_angles())
             clock["k"] += 1
 
     sim.step_control = step_control  # type: ignore[method-assign]

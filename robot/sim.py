@@ -328,6 +328,14 @@ class Simulator:
              *b.getLinearVel(), *b.getAngularVel(), *(h.getAngleRate() for h in self.world.joints))
         )
 
+    def base_and_angles(self) -> np.ndarray:
+        """(7 + joints,): the torso's position and quaternion (w, x, y, z), then every hinge
+        angle: the whole body's pose in 24 numbers (robot.kinematics.link_poses gives every
+        link's from them)."""
+        b = self.world.bodies[BASE]
+        return np.array((*b.getPosition(), *b.getQuaternion(),
+                         *(h.getAngle() for h in self.world.joints)))
+
     def body_poses(self) -> np.ndarray:
         """(n_links, 7): position and quaternion of every link (for Fig 7 snapshots)."""
         return np.array([(*b.getPosition(), *b.getQuaternion()) for b in self.world.bodies])

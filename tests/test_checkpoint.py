@@ -1,4 +1,4 @@
-"""Checkpoint format 1 and what it promises: older checkpoints still resume, damage is caught
+"""Checkpoint format 2 and what it promises: older checkpoints still resume, damage is caught
 (and the previous generation used), stage snapshots and branching, resume with the run's own
 config, write failures, SIGTERM. All on real smoke runs."""
 
@@ -30,8 +30,11 @@ from experiments.config import (
     preset,
     with_legacy_values,
 )
-from experiments.runfile import TABLES, open_run, read_config, read_table
+from experiments.digest import digests
+from experiments.runfile import TABLES, open_run, read_config, read_poses, read_table
 from experiments.runner import Branch, Interrupted, run
+from robot.kinematics import link_poses
+from robot.model import HUMANOID
 from tasks.base import TaskConfig
 from tasks.maze import MazeConfig
 
@@ -114,7 +117,7 @@ def test_snapshots_and_generations_are_kept(ref: Path) -> None:
     assert sorted(checkpoint.snapshots(ref)) == [16, 24, 32]  # the stage starts
     assert checkpoint.read(ref).episodes_done == 36
     with h5py.File(checkpoint.previous_path(ref), "r") as f:
-        assert int(f.attrs["episodes_done"]) == 32 and int(f.attrs["format"]) == 1
+        assert int(f.attrs["episodes_done"]) == 32 and int(f.attrs["format"]) == checkpoint.FORMAT
     assert not checkpoint.tmp_path(ref).exists()
     for ep, path in checkpoint.snapshots(ref).items():
         c = checkpoint.read_snapshot(ref, ep)
@@ -134,6 +137,34 @@ def test_unversioned_checkpoint_of_an_older_release_resumes(ref: Path, tmp_path:
     assert "format 0" in res.stdout and "could not be verified" in res.stdout
     assert "at episode 32/36" in res.stdout
     assert_same_run(out, ref)
+
+
+def test_format_1_checkpoint_with_poses_of_every_link_resumes(ref: Path, tmp_path: Path) -> None:
+    """Format 1 kept recorded poses as every link's pose (n, links, 7); format 2 keeps the
+    torso's pose and the hinge angles. A format-1 checkpoint holding such poses (made from this
+    code's, version set back, checksums recomputed) resumes: the run ends identical to the
+    uninterrupted one, its old poses read back unchanged and its new ones in the new layout."""
+    out = start_from(ref, 32, tmp_path / "v1.h5")
+    frames = link_poses(HUMANOID, np.array([[0.1, 0.2, 0.03, 1.0, 0.0, 0.0, 0.0, *[0.1] * 17]]
+                                           * 3)).astype(np.float32)
+    with h5py.File(checkpoint.checkpoint_path(out), "r+") as f:
+        ds = f.require_group("poses").create_dataset("ep20", data=frames)
+        ds.attrs["dt"] = 0.1
+        ds.attrs["walls"] = "[]"
+        f.attrs["format"] = 1
+        f.attrs["digests"] = json.dumps(digests(f), sort_keys=True)
+    res = lsf(*MAZE, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert "at episode 32/36" in res.stdout
+    assert_same_run(out, ref)
+    old = read_poses(out, 20)
+    assert old is not None and np.array_equal(old.frames, frames)
+    new, want = read_poses(out, 35), read_poses(ref, 35)
+    assert new is not None and want is not None and np.array_equal(new.frames, want.frames)
+    with h5py.File(out, "r") as f:
+        assert f["poses/ep20"].attrs["layout"] == "links"
+        assert f["poses/ep35"].attrs["layout"] == "base_angles"
+        assert f["poses/ep35"].shape == (len(new.frames), 7 + len(HUMANOID.joints))
 
 
 def test_checkpoint_of_a_newer_release_is_refused_by_version(ref: Path, tmp_path: Path) -> None:

@@ -29,6 +29,7 @@ from hypothesis import strategies as st
 
 from lsf_cli.main import cli
 from robot.dof import FREEING_DIRECTIONS, all_configs, dof_config, freeing
+from robot.kinematics import link_poses, quat_to_rot
 from robot.model import BASE, HEAD, HUMANOID, Pose
 from robot.sim import SimConfig, SimulationDiverged, Simulator
 from robot.world import PARAM_FUDGE_FACTOR, PARAM_HI_STOP, PARAM_LO_STOP
@@ -304,6 +305,26 @@ def test_pose_with_non_unit_quaternion_is_imposed_exactly(make_sim: MakeSim) -> 
     sim = make_sim(pose="lying")
     np.testing.assert_allclose(sim.base_pose()[1], qn, rtol=0, atol=1e-12)
     np.testing.assert_allclose(sim.joint_angles(), LYING.q, rtol=0, atol=1e-9)
+
+
+def test_link_poses_from_torso_and_hinge_angles_match_odes_own(make_sim: MakeSim) -> None:
+    """What runs record (24 numbers per frame) gives every link's pose back: over 4 s of
+    random PD targets, forward kinematics of the torso pose and the hinge angles is within
+    0.1 mm and 1e-3 (rotation entries) of ODE's own link poses (its joints are soft)."""
+    sim = make_sim(pose="lying")
+    rng = np.random.default_rng(0)
+    compact, links = [], []
+    for _ in range(80):
+        sim.step_control(rng.uniform(-1.2, 1.2, 17), 250)
+        compact.append(sim.base_and_angles())
+        links.append(sim.body_poses())
+    got, want = link_poses(HUMANOID, np.array(compact)), np.array(links)
+    assert got.shape == want.shape == (80, len(HUMANOID.links), 7)
+    assert np.max(np.linalg.norm(got[..., :3] - want[..., :3], axis=-1)) < 1e-4
+    rot = np.vectorize(lambda i, k: np.max(np.abs(quat_to_rot(got[i, k, 3:])
+                                                  - quat_to_rot(want[i, k, 3:]))))
+    assert np.max(rot(*np.indices(got.shape[:2]))) < 1e-3
+    assert np.max(np.linalg.norm(want[..., :3] - want[:1, :, :3], axis=-1)) > 0.05  # it moved
 
 
 # ------------------------------------------------------------------ 9: self-collision

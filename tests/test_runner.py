@@ -503,6 +503,9 @@ def test_maze_records_the_last_episode_and_fig7_renders(smoke_maze: Any, tmp_pat
     assert np.allclose(np.linalg.norm(poses.frames[:, :, 3:], axis=2), 1.0)
     with open_run(out) as f:
         assert list(f["poses"]) == [f"ep{last}"]
+        stored = f["poses"][f"ep{last}"]  # 24 float32 per frame: torso pose, hinge angles
+        assert stored.shape == (n, 24) and stored.dtype == np.float32
+        assert stored.attrs["layout"] == "base_angles"
     written = write_fig7(out, tmp_path / "figs", echo=lambda s: None)
     assert [p.name for p in written] == ["fig7.png", "fig7.pdf"]
     assert all(p.stat().st_size > 1000 for p in written)

@@ -8,8 +8,8 @@ becomes SIG_IGN (seen as a SIGTERM to `lsf reproduce` that was never counted).""
 from __future__ import annotations
 
 import multiprocessing
-import os
 import signal
+import threading
 import time
 from collections.abc import Callable
 from multiprocessing import resource_tracker
@@ -25,6 +25,12 @@ def _settle(done: Callable[[], bool], timeout: float = 2.0) -> bool:
     return done()
 
 
+def _to_main_thread(sig: int) -> None:
+    """``sig`` to this process's main thread (kill(2) to the process could be taken by another
+    thread that does not block it, as pytest's process may have)."""
+    signal.pthread_kill(threading.main_thread().ident or 0, sig)
+
+
 def test_a_request_pending_as_a_worker_starts_is_counted_after() -> None:
     """The lost case: the signal arrives after the block began, before the start was set up
     (here: pending on entry). It is delivered to the handler when the start is over."""
@@ -33,7 +39,7 @@ def test_a_request_pending_as_a_worker_starts_is_counted_after() -> None:
     with stop.installed():
         before = signal.pthread_sigmask(signal.SIG_BLOCK, [signal.SIGTERM])
         try:
-            os.kill(os.getpid(), signal.SIGTERM)
+            _to_main_thread(signal.SIGTERM)
             with blocked_for_children():
                 assert stop.count == 0  # held back while the worker starts
         finally:
@@ -46,7 +52,7 @@ def test_requests_while_a_worker_starts_are_counted_once_each_after() -> None:
     stop = StopSignals()
     with stop.installed():
         with blocked_for_children():
-            os.kill(os.getpid(), signal.SIGHUP)
+            _to_main_thread(signal.SIGHUP)
             time.sleep(0.01)
             assert stop.count == 0
         assert _settle(lambda: stop.count == 1)
@@ -66,6 +72,7 @@ def test_a_worker_spawned_meanwhile_starts_with_the_requests_blocked() -> None:
     ctx = multiprocessing.get_context("spawn")
     mine, theirs = ctx.Pipe(duplex=False)
     before = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    ignored_here = [signal.getsignal(s) == signal.SIG_IGN for s in SIGNALS]
     with blocked_for_children():
         proc = ctx.Process(target=_report, args=(theirs,))
         proc.start()
@@ -75,4 +82,4 @@ def test_a_worker_spawned_meanwhile_starts_with_the_requests_blocked() -> None:
     proc.join(60)
     assert proc.exitcode == 0
     assert {int(s) for s in SIGNALS} <= set(blocked)
-    assert not any(ignored)  # blocked, not ignored: the parent never set SIG_IGN
+    assert ignored == ignored_here  # blocked, not ignored: no SIG_IGN set for the start

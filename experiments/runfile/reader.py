@@ -11,6 +11,8 @@ import h5py
 import numpy as np
 
 from experiments.runfile.schema import REQUIRED_TABLES, SCHEMA, SCHEMAS_READ, TABLES, WRITER
+from robot.kinematics import link_poses
+from robot.model import HUMANOID
 
 
 class RecordError(ValueError):
@@ -65,9 +67,22 @@ class PoseRecord(NamedTuple):
     """One episode's recorded body poses (see ``Recorder.add_poses``)."""
 
     episode: int
-    frames: np.ndarray  # (n, links, 7): x, y, z, qw, qx, qy, qz
+    frames: np.ndarray  # (n, links, 7): x, y, z, qw, qx, qy, qz, whatever the stored layout
     dt: float
     walls: list[tuple[tuple[float, float], tuple[float, float]]]
+
+
+def pose_layout(frames: np.ndarray) -> str:
+    """The layout of recorded pose frames (``Recorder.add_poses``), from their shape."""
+    return "links" if np.ndim(frames) == 3 else "base_angles"
+
+
+def link_frames(frames: np.ndarray) -> np.ndarray:
+    """Recorded pose frames in either layout as (n, links, 7), in their own dtype: the
+    ``base_angles`` layout is expanded by the humanoid's forward kinematics."""
+    if pose_layout(frames) == "links":
+        return frames
+    return link_poses(HUMANOID, frames).astype(frames.dtype)
 
 
 def read_poses(path: Path, episode: int | None = None) -> PoseRecord | None:
@@ -91,7 +106,7 @@ def poses_in(f: h5py.File, episode: int | None = None) -> PoseRecord | None:
     try:
         ds = group[f"ep{episode}"]
         walls = [(tuple(a), tuple(b)) for a, b in json.loads(ds.attrs["walls"])]
-        return PoseRecord(episode, ds[...], float(ds.attrs["dt"]), walls)
+        return PoseRecord(episode, link_frames(ds[...]), float(ds.attrs["dt"]), walls)
     except (OSError, KeyError, ValueError) as e:
         raise RecordError(f"{f.filename}: damaged poses of episode {episode} "
                           f"({e.__class__.__name__})") from None

@@ -13,7 +13,7 @@ from typing import Any
 import h5py
 import numpy as np
 
-from experiments.runfile.reader import RecordError, open_run  # noqa: F401
+from experiments.runfile.reader import RecordError, open_run, pose_layout  # noqa: F401
 from experiments.runfile.schema import SCHEMA, TABLES, WRITER, git_commit, versions
 
 
@@ -193,15 +193,19 @@ class Recorder:
     ) -> None:
         """Store one episode's body poses as ``poses/ep<episode>`` (for Fig. 7).
 
-        ``frames``: (n, links, 7), per link the position and quaternion (x, y, z, qw, qx, qy,
-        qz) every ``dt`` seconds; ``walls``: the arena's walls as top-view segments
-        ((x1, y1), (x2, y2)).
+        ``frames`` every ``dt`` seconds, in one of two layouts (attribute ``layout``):
+        ``"base_angles"``, (n, 7 + joints): the torso's position and quaternion (x, y, z, qw,
+        qx, qy, qz), then the hinge angles (what runs record); ``"links"``, (n, links, 7): per
+        link its position and quaternion (runs before lsf recorded the former). ``walls``: the
+        arena's walls as top-view segments ((x1, y1), (x2, y2)).
         """
         frames = np.asarray(frames)
         if frames.dtype not in (np.float32, np.float64):
             frames = frames.astype(np.float64)
-        if frames.ndim != 3 or frames.shape[0] == 0 or frames.shape[2] != 7:
-            raise ValueError(f"poses of shape {frames.shape}: (n >= 1, links, 7) expected")
+        if not (frames.ndim == 3 and frames.shape[2] == 7 or frames.ndim == 2
+                and frames.shape[1] > 7) or frames.shape[0] == 0:
+            raise ValueError(f"poses of shape {frames.shape}: (n >= 1, 7 + joints) or "
+                             "(n >= 1, links, 7) expected")
         if not dt > 0:
             raise ValueError(f"dt={dt!r} must be positive")
         segments = [[[float(v) for v in a], [float(v) for v in b]] for a, b in walls]
@@ -213,6 +217,7 @@ class Recorder:
         if name in group:
             del group[name]
         ds = group.create_dataset(name, data=frames, compression="gzip", shuffle=True)
+        ds.attrs["layout"] = pose_layout(frames)
         ds.attrs["dt"] = float(dt)
         ds.attrs["walls"] = json.dumps(segments)
 
