@@ -58,6 +58,19 @@ def descendants(pid: int) -> set[int]:
     return found
 
 
+def workers(pids: set[int]) -> set[int]:
+    """The run workers among ``pids`` (not multiprocessing's resource tracker)."""
+    found = set()
+    for pid in pids:
+        try:
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                if b"spawn_main" in f.read():
+                    found.add(pid)
+        except OSError:
+            continue
+    return found
+
+
 def alive(pid: int) -> bool:
     info = _ppid_and_state(pid)
     return info is not None and info[1] != "Z"
@@ -225,7 +238,7 @@ def test_a_signal_while_the_workers_start_stops_them_too(tmp_path: Path) -> None
     """SIGTERM as soon as the workers exist (still importing, not ready for signals): each is
     asked once it is ready, and stops (before its run starts, or after its first episode)."""
     with reproduce(tmp_path, episodes=36) as r:
-        assert wait_until(lambda: len(r.look()) >= 2 or r.proc.poll() is not None,
+        assert wait_until(lambda: len(workers(r.look())) >= 2 or r.proc.poll() is not None,
                           START_TIMEOUT, every=0.05), r.output()
         os.kill(r.proc.pid, signal.SIGTERM)
         rc = r.proc.wait(STOP_TIMEOUT)
