@@ -34,7 +34,6 @@ __all__ = [
 ]
 
 
-
 #: Per joint: (index, angle(), angle rate(), add torque(tau), target) (Simulator.pd_joints).
 PdJoints = tuple[tuple[int, Callable[[], float], Callable[[], float], Callable[[float], None],
                        float], ...]
@@ -332,9 +331,7 @@ class Simulator:
         """(7 + joints,): the torso's position and quaternion (w, x, y, z), then every hinge
         angle: the whole body's pose in 24 numbers (robot.kinematics.link_poses gives every
         link's from them)."""
-        b = self.world.bodies[BASE]
-        return np.array((*b.getPosition(), *b.getQuaternion(),
-                         *(h.getAngle() for h in self.world.joints)))
+        return np.concatenate((*self.base_pose(), self.joint_angles()))
 
     def body_poses(self) -> np.ndarray:
         """(n_links, 7): position and quaternion of every link (for Fig 7 snapshots)."""

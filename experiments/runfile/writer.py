@@ -202,8 +202,9 @@ class Recorder:
         frames = np.asarray(frames)
         if frames.dtype not in (np.float32, np.float64):
             frames = frames.astype(np.float64)
-        if not (frames.ndim == 3 and frames.shape[2] == 7 or frames.ndim == 2
-                and frames.shape[1] > 7) or frames.shape[0] == 0:
+        links = frames.ndim == 3 and frames.shape[2] == 7
+        base_angles = frames.ndim == 2 and frames.shape[1] > 7
+        if not (links or base_angles) or frames.shape[0] == 0:
             raise ValueError(f"poses of shape {frames.shape}: (n >= 1, 7 + joints) or "
                              "(n >= 1, links, 7) expected")
         if not dt > 0:
