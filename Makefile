@@ -9,6 +9,11 @@ APT_PKGS := libode-dev python3-pyode python3-venv gcc
 SUDO := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 SEED ?= 0
 JOBS ?= $(shell nproc)
+SEEDS ?= 0-9
+STEP ?= step
+PRESET ?= paper
+OUT ?= runs
+FIGURES ?= figures
 
 .PHONY: setup system test lint run bench plot clean reproduce-10-runs
 
@@ -55,10 +60,13 @@ lint: $(STAMP)
 run: $(STAMP)
 	$(LSF) run maze --seed $(SEED) --resume
 
-# The paper's ten HumanoidMaze runs (seeds 0-9), JOBS at a time (default: every core), resumable
-# (rerun after a stop), then the figures and the maze success count. A run is at most 19 CPU-hours (dWorldStep).
+# The paper's ten HumanoidMaze runs (SEEDS, default 0-9), JOBS at a time (default: every core),
+# resumable (rerun after a stop), into OUT, then the figures (into FIGURES) and the maze success
+# count. STEP=quick for QuickStep, PRESET=short for the study preset. A run is at most
+# 19 CPU-hours with dWorldStep (README "Ten runs").
 reproduce-10-runs: $(STAMP)
-	$(LSF) reproduce --seeds 0-9 --jobs $(JOBS)
+	$(LSF) reproduce --seeds $(SEEDS) --step-function $(STEP) --preset $(PRESET) \
+	  --jobs $(JOBS) --out $(OUT) --figures $(FIGURES)
 
 # The simulator (compiled loop, and the Python loop beside it) vs the pure-C anchor
 # (bench/sim_c.c, built into bench/build/): ~8 min. Many short interleaved runs: the host is

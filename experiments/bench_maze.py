@@ -20,7 +20,7 @@ import numpy as np
 
 from experiments.analysis import LAST_MAZE
 from experiments.bench_learn import save_png
-from experiments.maze_success import MIN_GOALS, final_evaluations
+from experiments.maze_success import final_evaluations, rule_of
 from experiments.runfile import attr_json, open_run, table_in
 
 DEFINITIONS = {
@@ -38,8 +38,10 @@ DEFINITIONS = {
                           "source's wall time)",
     "goal": "a maze learning episode whose return reaches the goal reward (10): "
             "experiments.analysis; an evaluation's goal column",
-    "maze_success": f"the goal in at least {MIN_GOALS} of the 3 greedy evaluations at the last "
-                    "evaluation point (experiments.maze_success)",
+    "maze_success": "the goal in at least maze.success_fraction (today half; 2 of 3 for runs "
+                    "made before) of the final greedy evaluations, which come after the last "
+                    "maze episode; in progress: the last point, final false "
+                    "(experiments.maze_success)",
     "config_durations": "MazeConfig.subtask_durations: the durations of the 'fixed' "
                         "calibration rule (the calibrated rule replaces them when H is built)",
     "evaluation episode": "episodes of the sequence done before the evaluation point; "
@@ -158,7 +160,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
     rows = ep[(ep["episode"] >= start) & (ep["task"] == b"maze")]
     goals = rows["return"] >= goal_reward
     first = int(np.argmax(goals)) if np.any(goals) else None
-    final = final_evaluations(evals)
+    final = final_evaluations(evals, rule_of(config))
     tail = goals[-LAST_MAZE:]
     return {
         "state": stage["state"],
@@ -185,6 +187,9 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
             "maze_episode": None if final.episode is None else final.episode - start,
             "goals": final.goals,
             "of": final.evaluations,
+            "fraction": _round(final.fraction, 3),
+            "final": final.final,
+            "min_goals": final.min_goals,
             "maze_success": final.success,
             "describe": final.describe(),
         },

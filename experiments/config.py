@@ -186,6 +186,13 @@ LEGACY_VALUES: dict[str, Any] = {
     "dyna.tau0": None,
     "dyna.tau_decay": None,
     "tasks.turn_abbreviation_scale": 1.0,
+    # greedy evaluations (issue 18): the fixed start, 3 final evaluations, 2 of 3 a success
+    "maze.eval_every": 25,
+    "maze.eval_episodes": 3,
+    "maze.final_evaluations": 3,
+    "maze.eval_start_radius": 0.0,
+    "maze.eval_start_heading": 0.0,
+    "maze.success_fraction": 2 / 3,
 }
 
 #: Fields that the CLI sets and that must match for --resume (the rest is the run's own).

@@ -208,11 +208,28 @@ def make_fig6(runs: Sequence[Run], note: str | None = None) -> Figure:
             ax.axvline(start, color="0.4", ls="--", lw=0.8, gid="task-change")
         ax.text(start, 0.98, f" {task}", transform=ax.get_xaxis_transform(), ha="left",
                 va="top", fontsize="small", gid=f"task:{task}")
+    if any("maze" in r.tasks for r in runs):
+        ax.text(0.99, 0.02, success_line(runs), transform=ax.transAxes, ha="right",
+                va="bottom", fontsize="small", gid="maze-success")
     ax.set(xlabel="Episode", ylabel="Return (mean over runs)")
     _title(ax, "Fig. 6  Learning curves of the task sequence",
            caption(run_ids(runs)) if note is None else note)
     fig.legend(loc="outside lower center", ncols=2, fontsize="small", frameon=False)
     return fig
+
+
+def success_line(runs: Sequence[Run]) -> str:
+    """'maze success k of n runs (...)': each run judged by its own rule
+    (experiments.maze_success); runs whose final evaluations are still to come are counted apart."""
+    from experiments.maze_success import maze_success
+
+    verdicts = [maze_success(r.path) for r in runs]
+    done = [v for v in verdicts if v.episode is not None and v.final]
+    text = (f"maze success {sum(v.success for v in done)} of {len(done)} runs (the goal in at "
+            "least half of the final greedy evaluations)")
+    if len(done) < len(runs):
+        text += f"; {len(runs) - len(done)} not final yet"
+    return text
 
 
 # ----------------------------------------------------------------------------- writing

@@ -128,6 +128,18 @@ def branch_differences(source: dict[str, Any], config: RunConfig, episode: int) 
     return diffs
 
 
+def with_source_sections(config: RunConfig, source: dict[str, Any]) -> RunConfig:
+    """``config`` with the ``source`` run's maze-only sections (MAZE_ONLY_SECTIONS: maze, dyna;
+    LEGACY_VALUES for fields it lacks): a branch compares no other maze settings by accident."""
+    full = with_legacy_values(source)
+    mine = _as_json(config)
+    mine.update({k: full[k] for k in MAZE_ONLY_SECTIONS if k in full})
+    try:
+        return config_from_dict(mine)
+    except (TypeError, ValueError) as e:
+        raise RunError(f"the source's maze settings cannot be used: {e}") from None
+
+
 def _start_of(stages: tuple[tuple[str, int], ...], task: str) -> int | None:
     n = 0
     for t, k in stages:

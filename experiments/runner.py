@@ -18,8 +18,9 @@ work; the run file is written by :mod:`experiments.runfile`, checkpoints by
 - a failed write of the run file or of a checkpoint (disk full, I/O error) ends the run at once
   with :class:`RunWriteFailed` (one line, exit 2 in the CLI); the last complete checkpoint is
   untouched and ``--resume`` after the cause is fixed continues bit-identically;
-- during the maze stage, every ``EVAL_EVERY`` maze episodes and after the last one, the agent's
-  greedy evaluations (on their own random stream, no learning) are recorded in ``evaluations``.
+- during the maze stage, every ``maze.eval_every`` maze episodes and after the last one, the
+  agent's greedy evaluations (on their own random stream, from varied starts, no learning) are
+  recorded in ``evaluations``.
 """
 
 from __future__ import annotations
@@ -60,8 +61,6 @@ from tasks.schedule import Schedule
 __all__ = ["POSE_DT", "Branch", "Interrupted", "Progress", "RunError", "RunExists",
            "RunWriteFailed", "config_differences", "run", "same_run", "saved_config"]
 
-EVAL_EVERY = 25  # [D] issue 8: greedy maze evaluations every 25 maze episodes and after the last
-EVAL_EPISODES = 3  # ... of 3 episodes each; maze success = goal in >= 2 of the final 3
 
 
 class RunWriteFailed(RunError):
@@ -253,13 +252,18 @@ def _begin(config: RunConfig, out: Path, start: Start, command: str) -> _Live:
 
 def _evaluate(config: RunConfig, live: _Live, task: str, done: int, stage_end: int,
               task_episode: int) -> None:
-    """The maze stage's greedy evaluations after ``done`` episodes, when they are due."""
+    """The maze stage's greedy evaluations after ``done`` episodes, when they are due: every
+    ``maze.eval_every`` maze episodes ``maze.eval_episodes``, after the last
+    ``maze.final_evaluations``."""
     evaluate = getattr(live.agent, "evaluate", None)
     if task != "maze" or evaluate is None:
         return
-    if (task_episode + 1) % EVAL_EVERY and done != stage_end:
+    m = config.maze
+    final = done == stage_end
+    if (task_episode + 1) % m.eval_every and not final:
         return
-    for row in evaluate(live.sim, config.seed, done, EVAL_EPISODES):
+    n = m.final_evaluations if final else m.eval_episodes
+    for row in evaluate(live.sim, config.seed, done, n):
         live.rec.append("evaluations", row)
 
 

@@ -78,10 +78,12 @@ class DynaModule:
         task: Task,
         rng: np.random.Generator,
         execute: Callable[[Simulator, int, np.random.Generator], EpisodeResult],
+        start: Callable[[Simulator], None] | None = None,
     ) -> EpisodeResult:
         """One greedy episode (argmax_h Q, ties by ``rng``) with no call to the learner: nothing
-        of the module changes (greedy evaluations, docs/maze.md)."""
-        task.start(sim)
+        of the module changes (greedy evaluations, docs/maze.md). ``start``: how the episode
+        starts (default ``task.start``)."""
+        (start or task.start)(sim)
         odo = Odometer(sim)
         phi = self.observe(sim)
         avf = self.dyna.avf

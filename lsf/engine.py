@@ -279,12 +279,15 @@ class Fusion:
     ) -> EpisodeResult:
         """Action h of H (docs/algorithms.md §6.5, A11): LS fusion on subtask S_h from the current
         state: its B_cur, re-selected by UCB-Boltzmann every N_LSBh sub-episodes (no generation),
-        runs for T_sub(h) or until the parent task ends, learns, and updates its statistics."""
+        runs for T_sub(h) or until the parent task ends, learns, and updates its statistics.
+        The maze's ``primitives`` mode may turn off the learning (frozen, reselect), the
+        re-selection (frozen, fixed), and with both the statistics (frozen)."""
         fc = self.config.fusion
         sub = self.states[h_space.actions[h]]
         ptask = planning_task(parent)
         learning = ptask.subtasks_learn and not self._evaluating
-        if not self._evaluating and (sub.current is None or (learning
+        counted = (learning or ptask.subtasks_reselect) and not self._evaluating
+        if not self._evaluating and (sub.current is None or (ptask.subtasks_reselect
                                                              and sub.n_t % fc.n_lsbh == 0)):
             self._select(sub, rng, generate=False)
         b = sub.current
@@ -299,11 +302,12 @@ class Fusion:
             return policy.run_segment(sim, sub.task, rng, duration, stop, tau=0.0)
         if learning:
             res = policy.run_segment(sim, sub.task, rng, duration, stop)
-            b.stats.update(res.R, fc.alpha_r)
-            sub.n_t += 1
-        else:  # frozen primitives: its current policy as it is
+        else:  # frozen or reselect: its current policy as it is
             res = policy.run_segment(sim, sub.task, rng, duration, stop,
                                      tau=cast(WfDcobModule, policy).learner.tau)
+        if counted:  # learning, fixed, reselect: statistics and the re-selection count
+            b.stats.update(res.R, fc.alpha_r)
+            sub.n_t += 1
         self._events.append(("subtasks", {
             "episode": self.episode_index, "index": self._subtask_index, "task": sub.task.name,
             "module": b.id, "ls": b.ls, "duration": res.duration,

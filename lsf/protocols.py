@@ -81,7 +81,8 @@ class PlanningPolicy(Policy, Protocol):
                     execute: SubtaskExecutor, learn: bool = True) -> EpisodeResult: ...
 
     def evaluate_episode(self, sim: Simulator, task: Task, rng: np.random.Generator,
-                         execute: SubtaskExecutor) -> EpisodeResult: ...
+                         execute: SubtaskExecutor,
+                         start: Callable[[Simulator], None] | None = None) -> EpisodeResult: ...
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None: ...
 
@@ -137,7 +138,20 @@ class PlanningTask(Protocol):
 
     @property
     def subtasks_learn(self) -> bool:
-        """Whether its subtasks' modules go on learning and being re-selected (False: frozen)."""
+        """Whether its subtasks' modules go on learning while they serve as its actions."""
+        ...
+
+    @property
+    def subtasks_reselect(self) -> bool:
+        """Whether its subtasks' modules are re-selected (every N_LSBh executions) meanwhile."""
+        ...
+
+    def evaluation_start(self, rng: np.random.Generator) -> tuple[float, float, float]:
+        """The start (x, y, ψ) of a greedy evaluation episode, drawn from ``rng``."""
+        ...
+
+    def start_from(self, sim: Simulator, where: tuple[float, float, float]) -> None:
+        """Start an episode at ``where`` = (x, y, ψ) instead of the task's own start."""
         ...
 
     def calibrate(self, actions: tuple[str, ...],

@@ -123,14 +123,15 @@ cli.add_command(bench)
                    "episodes, then this run's --seed.")
 @click.option("--from-episode", type=int, default=None, metavar="N",
               help="With --branch: the episode (a stage start, e.g. 3500) to branch at.")
-@click.option("--maze-primitives", type=click.Choice(MAZE_PRIMITIVES), default="learning",
-              show_default=True,
-              help="Whether crawl and turn modules go on learning and being re-selected while "
-                   "they serve as maze actions (learning, the paper's) or not (frozen).")
+@click.option("--maze-primitives", type=click.Choice(MAZE_PRIMITIVES), default=None,
+              help="How crawl and turn modules serve as maze actions: learning (default, the "
+                   "paper's: they learn and are re-selected), frozen (neither), fixed (the "
+                   "module current at the maze's start learns, never re-selected) or reselect "
+                   "(re-selected, no learning); with --branch, the source's.")
 def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
             preset_name: str | None, step_function: str | None, resume: bool, force: bool,
             checkpoint_every: int, record_poses: tuple[int, ...], branch_from: Path | None,
-            from_episode: int | None, maze_primitives: str) -> None:
+            from_episode: int | None, maze_primitives: str | None) -> None:
     """Run TASK and record it to an HDF5 run file.
 
     TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
@@ -139,6 +140,7 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     Ctrl-C or SIGTERM stops after the episode in progress, checkpointed (exit 130, or 143
     for SIGTERM); a second one stops at once. Continue with the same command and --resume.
     """
+    from experiments.resume import with_source_sections
     from experiments.runner import (
         Branch,
         Interrupted,
@@ -168,7 +170,7 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     if branch_from is not None and resume:
         raise UsageError("--branch starts a new run; to continue a branch, drop --branch and "
                          "--from-episode and use --resume")
-    branch = None
+    branch, source = None, None
     if branch_from is not None:
         assert from_episode is not None
         source = saved_config(branch_from)
@@ -192,8 +194,11 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     try:
         config = preset(preset_name, task=task, episodes=episodes, ls=ls, dof=dof, seed=seed,
                         physics=PhysicsConfig(step_function=step_function))
-        config = dataclasses.replace(config, maze=dataclasses.replace(
-            config.maze, primitives=maze_primitives))
+        if source is not None:  # a branch keeps the source's maze and Dyna settings
+            config = with_source_sections(config, source)
+        if maze_primitives is not None:
+            config = dataclasses.replace(config, maze=dataclasses.replace(
+                config.maze, primitives=maze_primitives))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     stopped, code = "", 130

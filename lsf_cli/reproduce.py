@@ -57,8 +57,10 @@ def parse_seeds(text: str) -> list[int]:
               default=Path("figures"), show_default=True, help="Directory of the figures.")
 def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset_name: str,
               step_function: str, episodes: int | None, out: Path, figures: Path) -> None:
-    """Run `lsf run maze` for every seed, all cores busy, then plot them all and print how
-    many runs reached the maze's goal (in one of their last 50 maze episodes).
+    """Run `lsf run maze` for every seed, all cores busy, then plot them all and print each
+    run's maze success: the goal in at least half of its final greedy evaluations (10 after the
+    last maze episode, from varied starts; runs made before: 2 of 3), and beside it, labelled,
+    the goal touched in one of its last 50 learning episodes.
 
     Resumable: rerun the same command after a stop; finished runs are skipped and the others
     continue from their checkpoints. Each run writes its episode lines to OUT/maze-s<seed>.log.
@@ -67,7 +69,7 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
     checkpointed, then exit 128 + the signal (143, 130, 129); a second one stops them at once.
     If this process is killed (SIGKILL), its workers stop by themselves, checkpointed.
 
-    A faithful run (preset paper, 4000 episodes) costs ~13 CPU-hours or more."""
+    A run of the paper preset (4000 episodes) takes many CPU-hours: README "Ten runs"."""
     from experiments.parallel import (
         LAST_MAZE,
         RayUnavailable,
@@ -124,8 +126,8 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         s = evaluation_success(path)
         greedy += s.success
         click.echo(f"{path}: {s.describe()}")
-    click.echo(f"maze success (the goal in >= 2 of the 3 final greedy evaluations): "
-               f"{greedy}/{len(paths)}")
+    click.echo(f"maze success (the goal in at least half of the final greedy evaluations, "
+               f"each run by its own rule): {greedy}/{len(paths)}")
     k = success_count(paths, last=LAST_MAZE, echo=click.echo)
     click.echo(f"goal touched in the last {LAST_MAZE} learning episodes (with exploration): "
                f"{k}/{len(paths)}")

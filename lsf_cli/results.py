@@ -78,14 +78,14 @@ def calibration_lines(attrs: dict) -> list[str]:
 
 def evaluation_lines(path: Path) -> list[str]:
     """The final greedy evaluations of the maze and the run's maze success."""
-    from experiments.maze_success import final_evaluations
+    from experiments.maze_success import maze_success
     from experiments.runfile import read_table
 
     evals = read_table(path, "evaluations")
     if not len(evals):
         return []
     points = len(np.unique(evals["episode"]))
-    return [f"maze success   {final_evaluations(evals).describe()} ({points} evaluation points)"]
+    return [f"maze success   {maze_success(path).describe()} ({points} evaluation points)"]
 
 
 def summary_lines(run: Run) -> list[str]:

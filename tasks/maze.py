@@ -4,7 +4,7 @@ Known [P]: reward 10 at the goal, which ends the episode; the high-level actions
 crawl, turn-left and turn-right, learned at the maze level by LS-planning (Dyna) on the action
 space built by LS-hierarchy. Everything else is a design choice of docs/maze.md [D], all in
 :class:`MazeConfig`: the arena (SkyAI def-walls map 3 scaled to L = 1 m), start and goal, the
-300 s time-out, the state (x, y, cos ψ, sin ψ), Dyna's 5×5×8 BFs and the subtask durations.
+time-out, the state (x, y, cos ψ, sin ψ), Dyna's 5×5×8 BFs and the subtask durations.
 """
 
 from __future__ import annotations
@@ -21,7 +21,10 @@ from tasks.base import Task
 from tasks.maze_calibration import Calibration, CalibrationConfig, calibrate, subtask_figures
 
 Segment = tuple[tuple[float, float], tuple[float, float]]
-MAZE_PRIMITIVES = ("learning", "frozen")
+#: [D] how the primitives serve as maze actions: (learn, re-select) of each mode
+PRIMITIVE_MODES = {"learning": (True, True), "frozen": (False, False),
+                   "fixed": (True, False), "reselect": (False, True)}
+MAZE_PRIMITIVES = tuple(PRIMITIVE_MODES)
 STUCK_RULES = ("flipped-or-motionless", "none")
 
 
@@ -55,8 +58,22 @@ class MazeConfig:
     calibration: CalibrationConfig = CalibrationConfig()
     #: [D] "learning" (the paper's reading, A11): the subtasks' modules go on learning and are
     #: re-selected every N_LSBh sub-episodes; "frozen": the current module of each subtask runs
-    #: as it is (Boltzmann at its current τ, no update, no statistics, no re-selection)
+    #: as it is (Boltzmann at its current τ, no update, no statistics, no re-selection);
+    #: "fixed": the module current at the maze's start serves throughout and learns (its
+    #: statistics are updated but switch nothing); "reselect": re-selection from statistics
+    #: that the executions update, no learning
     primitives: str = "learning"
+    #: [D] greedy evaluations (docs/maze.md §8): ``eval_episodes`` every ``eval_every`` maze
+    #: episodes, ``final_evaluations`` after the last; each from a varied start, the maze's
+    #: start moved by a uniform random point of a disc of radius ``eval_start_radius`` [m] and
+    #: turned by a uniform angle in ±``eval_start_heading`` [deg] (0 and 0: the fixed start)
+    eval_every: int = 25
+    eval_episodes: int = 3
+    final_evaluations: int = 10
+    eval_start_radius: float = 0.05  # [m]
+    eval_start_heading: float = 10.0  # [deg]
+    #: [D] a run's maze success: the goal in at least this fraction of its final evaluations
+    success_fraction: float = 0.5
     #: [D] stuck rule: "flipped-or-motionless" ends the episode as a time-out (bootstrapping)
     #: when the torso lies on its back (its x axis, the face direction, has a world z above
     #: ``flip_z``; lying prone it is -0.99) or the base moved less than ``stuck_distance`` and
@@ -77,6 +94,13 @@ class MazeConfig:
                              + ", ".join(STUCK_RULES))
         if not self.max_time > 0:
             raise ValueError(f"maze max_time={self.max_time!r} must be positive")
+        if min(self.eval_every, self.eval_episodes, self.final_evaluations) < 1:
+            raise ValueError("maze eval_every, eval_episodes and final_evaluations must be at "
+                             "least 1")
+        if self.eval_start_radius < 0 or self.eval_start_heading < 0:
+            raise ValueError("maze eval_start_radius and eval_start_heading must be >= 0")
+        if not 0 < self.success_fraction <= 1:
+            raise ValueError(f"maze success_fraction={self.success_fraction!r} must be in (0, 1]")
 
     @property
     def bf_spacing(self) -> float:
@@ -88,6 +112,19 @@ class MazeConfig:
             if task == name:
                 return t
         raise ValueError(f"no maze subtask duration for {name!r}")
+
+
+def evaluation_start(cfg: MazeConfig, rng: np.random.Generator) -> tuple[float, float, float]:
+    """(x [m], y [m], ψ [rad]) of a greedy evaluation episode's start: the maze's start moved
+    by a uniform random point of the disc of radius ``eval_start_radius`` and turned by a
+    uniform angle in ±``eval_start_heading``; the fixed start, drawing nothing, if both are 0."""
+    x, y, psi = cfg.start[0] * cfg.L, cfg.start[1] * cfg.L, cfg.start_heading
+    if cfg.eval_start_radius == 0 and cfg.eval_start_heading == 0:
+        return x, y, psi
+    u_r, u_a, u_h = rng.random(3)
+    r, a = cfg.eval_start_radius * math.sqrt(u_r), 2 * math.pi * u_a  # uniform on the disc
+    return (x + r * math.cos(a), y + r * math.sin(a),
+            psi + math.radians(cfg.eval_start_heading) * (2 * u_h - 1))
 
 
 def wall_segments(cfg: MazeConfig) -> list[Segment]:
@@ -165,10 +202,25 @@ class Maze(Task):
     @property
     def subtasks_learn(self) -> bool:
         """Whether the subtasks' modules learn while they serve as maze actions."""
-        return self.maze.primitives == "learning"
+        return PRIMITIVE_MODES[self.maze.primitives][0]
+
+    @property
+    def subtasks_reselect(self) -> bool:
+        """Whether the subtasks' modules are re-selected while they serve as maze actions."""
+        return PRIMITIVE_MODES[self.maze.primitives][1]
 
     def start(self, sim: Simulator) -> None:
         sim.reset(self.start_pose, walls=self.walls)
+        self.attach(sim)
+
+    def evaluation_start(self, rng: np.random.Generator) -> tuple[float, float, float]:
+        """A greedy evaluation's start (x, y, ψ): see :func:`evaluation_start`."""
+        return evaluation_start(self.maze, rng)
+
+    def start_from(self, sim: Simulator, where: tuple[float, float, float]) -> None:
+        """Start an episode lying at ``where`` = (x, y, ψ) instead of the maze's start."""
+        pose = placed_pose(self.model.pose(self.config.start_pose), where[:2], where[2])
+        sim.reset(pose, walls=self.walls)
         self.attach(sim)
 
     def attach(self, sim: Simulator) -> None:

@@ -13,7 +13,6 @@ import numpy as np
 from click.testing import CliRunner
 
 from experiments.bench_maze import summarize
-from experiments.maze_success import final_evaluations
 from experiments.runfile import open_run, read_table
 from lsf_cli.main import cli
 
@@ -46,10 +45,11 @@ def test_stages_counts_and_evaluations_of_the_smoke_maze(smoke_maze: Any) -> Non
     evals = read_table(smoke_maze.path, "evaluations")
     assert len(evals) and maze["evaluations"]
     assert sum(p["of"] for p in maze["evaluations"]) == len(evals)
-    final = final_evaluations(evals)
-    assert maze["final_evaluations"]["goals"] == final.goals
-    assert maze["final_evaluations"]["of"] == 3 == final.evaluations
-    assert maze["final_evaluations"]["episode"] == len(ep)  # after the last maze episode
+    last = evals[evals["episode"] == len(ep)]  # after the last maze episode
+    assert maze["final_evaluations"]["episode"] == len(ep)
+    assert maze["final_evaluations"]["goals"] == int(last["goal"].sum())
+    assert maze["final_evaluations"]["of"] == len(last) == smoke_maze.config.maze.final_evaluations
+    assert maze["final_evaluations"]["final"] and maze["final_evaluations"]["min_goals"] == 5
     with open_run(smoke_maze.path) as f:
         calibration = json.loads(f.attrs["calibration"])
     assert maze["calibration"]["durations"] == {c["task"]: c["duration"] for c in calibration}

@@ -253,6 +253,36 @@ def test_a_branch_may_change_what_only_later_stages_use(ref: Path, tmp_path: Pat
         run(other, tmp_path / "t.h5", branch=Branch(ref, 24), command="pytest")
 
 
+def test_a_branch_keeps_the_sources_maze_and_dyna_settings() -> None:
+    """A branch compares what its options say and nothing else: the maze-only sections come
+    from the source (legacy values for fields it lacks), not from today's defaults."""
+    from experiments.resume import with_source_sections
+
+    source = preset("smoke", task="maze", seed=0, maze=MazeConfig(
+        max_time=1.5, primitives="frozen", eval_start_radius=0.02)).to_dict()
+    request = preset("smoke", task="maze", seed=7)
+    got = with_source_sections(request, json.loads(json.dumps(source)))
+    assert got.maze == MazeConfig(max_time=1.5, primitives="frozen", eval_start_radius=0.02)
+    assert (got.seed, got.dyna) == (7, request.dyna)
+    old = json.loads(json.dumps(source))
+    for k in ("eval_start_radius", "eval_start_heading", "final_evaluations", "success_fraction"):
+        del old["maze"][k]  # a source made before the evaluations sampled
+    legacy = with_source_sections(request, old).maze
+    assert (legacy.eval_start_radius, legacy.eval_start_heading, legacy.final_evaluations) == (
+        0.0, 0.0, 3)
+
+
+def test_a_branch_may_set_the_maze_primitives(ref: Path, tmp_path: Path) -> None:
+    out = tmp_path / "r.h5"
+    res = lsf(*MAZE[:4], "--branch", ref, "--from-episode", 32, "--seed", 4, "--out", out,
+              "--maze-primitives", "reselect")
+    assert res.returncode == 0, res.stderr
+    got, source = read_config(out)["maze"], read_config(ref)["maze"]
+    assert got == {**source, "primitives": "reselect"}
+    subtasks = read_table(out, "subtasks")
+    assert len(subtasks) and not subtasks["learning"].any()
+
+
 # ----------------------------------------------------------------------------- configs
 def test_every_field_added_since_format_0_has_a_legacy_value() -> None:
     now = set(leaf_paths(json.loads(json.dumps(RunConfig().to_dict()))))

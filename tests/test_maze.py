@@ -4,6 +4,7 @@ tasks/maze_calibration.py; docs/maze.md), the stuck rule on the real ODE robot."
 from __future__ import annotations
 
 import math
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -118,15 +119,36 @@ def test_a_flipped_robot_ends_the_episode_as_a_time_out() -> None:
 
 
 # ----------------------------------------------------------------------------- success
-def test_maze_success_is_two_of_the_three_final_greedy_evaluations() -> None:
-    from experiments.maze_success import final_evaluations
+def test_maze_success_is_at_least_half_of_the_final_greedy_evaluations() -> None:
+    from experiments.maze_success import SuccessRule, final_evaluations
 
     dtype = np.dtype([("episode", "i8"), ("index", "i4"), ("goal", "?")])
-    rows = np.array([(25, 0, True), (25, 1, True), (25, 2, True),
-                     (50, 0, True), (50, 1, False), (50, 2, False)], dtype=dtype)
-    last = final_evaluations(rows)
-    assert (last.episode, last.goals, last.evaluations, last.success) == (50, 1, 3, False)
-    rows["goal"][-1] = True
-    assert final_evaluations(rows).success and "2 of 3" in final_evaluations(rows).describe()
-    none = final_evaluations(rows[:0])
+    rows = np.array([(25, i, True) for i in range(3)]
+                    + [(60, i, i < 4) for i in range(10)], dtype=dtype)
+    rule = SuccessRule(0.5, final_episode=60)
+    last = final_evaluations(rows, rule)
+    assert (last.episode, last.goals, last.evaluations, last.success) == (60, 4, 10, False)
+    rows["goal"][-6] = True  # 5 of 10: half
+    assert final_evaluations(rows, rule).success
+    assert "5 of 10" in final_evaluations(rows, rule).describe()
+    # a run in progress: its last point is shown, not judged
+    early = final_evaluations(rows[:3], rule)
+    assert not early.final and not early.success and "not final" in early.describe()
+    none = final_evaluations(rows[:0], rule)
     assert none.episode is None and not none.success
+
+
+def test_a_run_made_before_the_rule_keeps_its_two_of_three() -> None:
+    """Old configs lack the evaluation fields: LEGACY_VALUES give them 3 final evaluations and
+    2 of 3, the rule they were made with (the committed short runs, lsf-run/2)."""
+    from experiments.maze_success import maze_success, rule_of
+
+    old = {"task": "maze", "episodes": 100, "stages": [["maze", 100]]}
+    rule = rule_of(old)
+    assert (rule.min_goals(3), rule.final_episode) == (2, 100)
+    runs = Path(__file__).resolve().parents[1] / "bench" / "results" / "runs"
+    frozen = maze_success(runs / "maze-short-quick-s0-t1000-frozen.h5")
+    learning = maze_success(runs / "maze-short-quick-s0-t1000.h5")
+    assert (frozen.episode, frozen.goals, frozen.evaluations, frozen.success) == (3000, 3, 3, True)
+    assert (learning.goals, learning.evaluations, learning.success) == (0, 3, False)
+    assert "at least 2 needed" in frozen.describe()

@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from typing import Any
 
 import numpy as np
@@ -16,6 +17,7 @@ import experiments.runner as runner
 from experiments.config import RunConfig, preset
 from lsf.engine import Fusion
 from robot.sim import Simulator
+from tasks.maze import Maze, placed_pose
 
 STAGES = (("crawl", 2), ("turn-left", 2), ("turn-right", 2), ("maze", 3))
 N_PRIMITIVE = 6
@@ -67,7 +69,8 @@ def test_evaluations_leave_the_learning_run_unchanged(plain: tuple) -> None:
     assert [(e["episode"], e["index"]) for e in evals] == [
         (N_PRIMITIVE + k, i) for k in (1, 2, 3) for i in (0, 1)]
     for e in evals:
-        assert set(e) == {"episode", "index", "return", "goal", "duration", "actions", "end"}
+        assert set(e) == {"episode", "index", "return", "goal", "duration", "actions", "end",
+                          "start_x", "start_y", "start_heading"}
         assert e["actions"] >= 1 and e["duration"] > 0
         assert e["end"] in ("goal", "time-out", "flipped", "motionless", "diverged")
     # its own stream: the same call gives the same rows, and changes nothing either
@@ -76,6 +79,36 @@ def test_evaluations_leave_the_learning_run_unchanged(plain: tuple) -> None:
     again = g.evaluate(sim, g.config.seed, N_PRIMITIVE + 3, n=2)
     assert again == evals[-2:]
     arrays_equal(g.state_dict(), before)
+
+
+def test_the_evaluations_of_a_point_start_apart_and_differ(plain: tuple) -> None:
+    """Each evaluation starts from its own draw in the disc and heading range around the
+    maze's start, so the episodes of one point are a sample, not one episode repeated."""
+    f = plain[0]
+    m = f.config.maze
+    sim = Simulator(f.config.physics.sim_config())
+    rows = f.evaluate(sim, f.config.seed, N_PRIMITIVE + 3, n=5)
+    starts = {(r["start_x"], r["start_y"], r["start_heading"]) for r in rows}
+    assert len(starts) == 5
+    for x, y, psi in starts:
+        assert math.hypot(x - m.start[0] * m.L, y - m.start[1] * m.L) <= m.eval_start_radius
+        assert abs(psi - m.start_heading) <= math.radians(m.eval_start_heading)
+    assert len({(r["duration"], r["return"], r["actions"]) for r in rows}) > 1
+
+
+def test_a_fixed_start_draws_nothing_and_is_the_learning_episodes_start() -> None:
+    """eval_start_radius 0 and eval_start_heading 0 (runs made before: LEGACY_VALUES): every
+    evaluation starts at the pose of the learning episodes, bit for bit, and draws nothing."""
+    config = tiny(eval_start_radius=0.0, eval_start_heading=0.0)
+    maze = Maze(maze=config.maze)
+    rng = np.random.default_rng(0)
+    where = maze.evaluation_start(rng)
+    assert rng.bit_generator.state == np.random.default_rng(0).bit_generator.state
+    assert placed_pose(maze.model.pose(maze.config.start_pose), where[:2], where[2]) == \
+        maze.start_pose
+    f, *_ = run(config)
+    rows = f.evaluate(Simulator(config.physics.sim_config()), config.seed, N_PRIMITIVE + 3, n=3)
+    assert {(r["start_x"], r["start_y"], r["start_heading"]) for r in rows} == {where}
 
 
 def test_calibration_sets_each_subtask_duration_once_from_recent_episodes(plain: tuple) -> None:
@@ -136,6 +169,66 @@ def test_frozen_primitives_neither_learn_nor_count() -> None:
     rows = [r for k, r in f.drain_events() if k == "subtasks"]
     assert len(rows) == actions > 0 and not any(r["learning"] for r in rows)
     assert all(r["module"] == current[r["task"]] for r in rows)
+
+
+def primitives_through_the_maze(mode: str) -> tuple[Fusion, dict, dict, dict, list[dict]]:
+    """The tiny sequence in ``mode``: (agent, its primitives' arrays, n_t and current module at
+    the maze's start, the maze stage's subtask rows and the primitives' selection rows)."""
+    config = tiny(primitives=mode)
+    f = runner.make_agent(config)
+    assert isinstance(f, Fusion)
+    sim = Simulator(config.physics.sim_config())
+    rng = np.random.default_rng(config.seed)
+    for _ in range(N_PRIMITIVE):
+        f.episode(sim, rng)
+    ids = {b.id for p in PRIMS for b in f.states[p].pool}
+    before = {k: np.array(v, copy=True) for k, v in f.state_dict().items()
+              if k.startswith(tuple(f"modules/{i}/" for i in ids))}
+    n_t = {p: f.states[p].n_t for p in PRIMS}
+    current = {p: f.states[p].current.id for p in PRIMS}  # type: ignore[union-attr]
+    f.drain_events()
+    for _ in range(3):
+        f.episode(sim, rng)
+    events = f.drain_events()
+    rows = [r for k, r in events if k == "subtasks"]
+    picks = [r for k, r in events if k == "selection" and r["task"] in PRIMS]
+    return f, before, n_t, current, rows + picks
+
+
+PRIMS = ("crawl", "turn-left", "turn-right")
+
+
+def changed(f: Fusion, before: dict[str, np.ndarray]) -> set[str]:
+    after = f.state_dict()
+    return {k for k, v in before.items() if not np.array_equal(after[k], v)}
+
+
+def test_fixed_primitives_learn_but_keep_their_module() -> None:
+    f, before, n_t, current, rows = primitives_through_the_maze("fixed")
+    assert not [r for r in rows if "ucb" in r]  # no selection
+    rows = [r for r in rows if "learning" in r]
+    assert rows and all(r["learning"] for r in rows)
+    assert all(r["module"] == current[r["task"]] for r in rows)  # never re-selected
+    assert {p: f.states[p].current.id for p in PRIMS} == current  # type: ignore[union-attr]
+    assert any("/learner/" in k or "/wf/" in k for k in changed(f, before)), changed(f, before)
+    served = {r["task"] for r in rows}
+    assert all(f.states[p].n_t == n_t[p] + sum(r["task"] == p for r in rows) for p in served)
+
+
+def test_reselect_primitives_switch_modules_by_statistics_but_do_not_learn() -> None:
+    f, before, n_t, _, rows = primitives_through_the_maze("reselect")
+    picks = [r for r in rows if "ucb" in r]
+    rows = [r for r in rows if "learning" in r]
+    assert rows and not any(r["learning"] for r in rows)
+    learned = {k for k in changed(f, before) if "/stats" not in k}
+    assert not learned, learned  # only the statistics move
+    assert any("/stats" in k for k in changed(f, before))
+    served = {r["task"] for r in rows}
+    assert all(f.states[p].n_t == n_t[p] + sum(r["task"] == p for r in rows) for p in served)
+    # re-selected every N_LSBh executions (smoke: 2): from the statistics the executions update
+    due = sum(1 for p in served for k in range(n_t[p], f.states[p].n_t)
+              if k % f.config.fusion.n_lsbh == 0)
+    assert len({r["event"] for r in picks}) == due > 0
 
 
 def test_a_checkpoint_from_before_calibration_keeps_the_configured_durations(

@@ -10,7 +10,14 @@ from typing import Any, NamedTuple
 import h5py
 import numpy as np
 
-from experiments.runfile.schema import REQUIRED_TABLES, SCHEMA, SCHEMAS_READ, TABLES, WRITER
+from experiments.runfile.schema import (
+    REQUIRED_TABLES,
+    SCHEMA,
+    SCHEMAS_READ,
+    TABLES,
+    WRITER,
+    conform,
+)
 from robot.kinematics import link_poses
 from robot.model import HUMANOID
 
@@ -47,10 +54,11 @@ def _schema(f: h5py.File) -> str:
 
 
 def table_in(f: h5py.File, table: str) -> np.ndarray:
-    """A table of an open run file; a table that its schema predates reads as empty."""
+    """A table of an open run file, in the current columns (schema.conform); a table that
+    its schema predates reads as empty."""
     if table not in f:
         return np.zeros(0, dtype=TABLES[table])
-    return f[table][...]
+    return conform(f[table][...], TABLES[table])
 
 
 def read_table(path: Path, table: str = "episodes") -> np.ndarray:

@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
-SCHEMA = "lsf-run/2"  # 2: the evaluations and subtasks tables
-SCHEMAS_READ = ("lsf-run/1", SCHEMA)  # schema 1 files read as if those tables were empty
+SCHEMA = "lsf-run/3"  # 2: the evaluations and subtasks tables; 3: the evaluations' starts
+#: schema 1 files read as if those tables were empty; schema 2 evaluations have no start (NaN)
+SCHEMAS_READ = ("lsf-run/1", "lsf-run/2", SCHEMA)
 
 EPISODE_DTYPE = np.dtype(
     [
@@ -69,6 +70,9 @@ EVALUATION_DTYPE = np.dtype(
         ("duration", "f8"),  # simulated time [s]
         ("actions", "i8"),  # maze-level actions
         ("end", "S12"),  # goal, time-out, flipped, motionless, diverged
+        ("start_x", "f8"),  # the episode's start [m] (schema 3; NaN before: the fixed start)
+        ("start_y", "f8"),
+        ("start_heading", "f8"),  # ψ [rad]
     ]
 )
 
@@ -92,6 +96,22 @@ SUBTASK_DTYPE = np.dtype(
 TABLES = {"episodes": EPISODE_DTYPE, "modules": MODULE_DTYPE, "selection": SELECTION_DTYPE,
           "evaluations": EVALUATION_DTYPE, "subtasks": SUBTASK_DTYPE}
 REQUIRED_TABLES = ("episodes", "modules", "selection")  # in every schema
+
+
+def conform(rows: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """``rows`` of an older schema in ``dtype``: columns matched by name; a column they lack
+    reads NaN if it is a float (not recorded), else zero."""
+    rows = np.asarray(rows)
+    if rows.dtype == dtype:
+        return rows
+    out = np.zeros(len(rows), dtype=dtype)
+    have = set(rows.dtype.names or ())
+    for name in dtype.names or ():
+        if name in have:
+            out[name] = rows[name]
+        elif dtype[name].kind == "f":
+            out[name] = np.nan
+    return out
 
 def versions() -> dict[str, str]:
     out = {"python": platform.python_version()}

@@ -14,7 +14,7 @@ import h5py
 import numpy as np
 
 from experiments.runfile.reader import RecordError, open_run, pose_layout  # noqa: F401
-from experiments.runfile.schema import SCHEMA, TABLES, WRITER, git_commit, versions
+from experiments.runfile.schema import SCHEMA, TABLES, WRITER, conform, git_commit, versions
 
 
 class RunWriteError(OSError):
@@ -160,14 +160,9 @@ class Recorder:
         self._guard(self._write_table, table, rows)
 
     def _write_table(self, table: str, rows: np.ndarray) -> None:
-        """Replace a table's rows (columns matched by name; missing ones zero)."""
+        """Replace a table's rows (columns matched by name: schema.conform)."""
         ds = self.f[table]
-        rows = np.asarray(rows)
-        if rows.dtype != ds.dtype:
-            conformed = np.zeros(len(rows), dtype=ds.dtype)
-            for name in set(ds.dtype.names) & set(rows.dtype.names or ()):
-                conformed[name] = rows[name]
-            rows = conformed
+        rows = conform(rows, ds.dtype)
         ds.resize((len(rows),))
         if len(rows):
             ds[...] = rows
