@@ -42,11 +42,18 @@ DEFINITIONS = {
                     "made before) of the final greedy evaluations, which come after the last "
                     "maze episode; in progress: the last point, final false "
                     "(experiments.maze_success)",
+    "effect": "a primitive's effect per execution as a maze action, bigger is better: the "
+              "crawl's displacement along its own heading [m], a turn's heading change in its "
+              "own direction [rad]; per window of 50 maze episodes: mean and SD",
     "config_durations": "MazeConfig.subtask_durations: the durations of the 'fixed' "
                         "calibration rule (the calibrated rule replaces them when H is built)",
     "evaluation episode": "episodes of the sequence done before the evaluation point; "
                           "maze_episode: maze episodes done before it",
 }
+
+
+#: maze episodes per window of a primitive's effect as a maze action
+EFFECT_WINDOW = 50
 
 
 class MazeBenchError(ValueError):
@@ -135,7 +142,30 @@ def _evaluation_points(evals: np.ndarray, maze_start: int) -> list[dict[str, Any
     return points
 
 
-def _subtask_table(subtasks: np.ndarray, order: list[str]) -> dict[str, Any]:
+def subtask_effect(task: str, rows: np.ndarray) -> np.ndarray:
+    """A primitive's effect per execution, bigger is better: the crawl's displacement along
+    its own heading [m], a turn's heading change in its own direction [rad]."""
+    if task == "crawl":
+        return rows["displacement"]
+    return -rows["turn"] if task == "turn-right" else rows["turn"]
+
+
+def _effect_windows(task: str, rows: np.ndarray, maze_start: int,
+                    width: int = EFFECT_WINDOW) -> list[dict[str, Any]]:
+    """The primitive's mean effect per execution in windows of ``width`` maze episodes (does it
+    get worse while it serves?)."""
+    k = (rows["episode"] - maze_start) // width
+    out = []
+    for w in np.unique(k):
+        mine = rows[k == w]
+        effect = subtask_effect(task, mine)
+        out.append({"maze_episodes": [int(w) * width, (int(w) + 1) * width - 1],
+                    "executions": int(len(mine)), "effect_mean": _round(_mean(effect)),
+                    "effect_sd": _round(float(np.std(effect)))})
+    return out
+
+
+def _subtask_table(subtasks: np.ndarray, order: list[str], maze_start: int) -> dict[str, Any]:
     """Per primitive (in ``order``, then any other): its executions as a maze action."""
     out: dict[str, Any] = {}
     recorded = set(subtasks["task"].astype(str))
@@ -148,6 +178,7 @@ def _subtask_table(subtasks: np.ndarray, order: list[str]) -> dict[str, Any]:
             "mean_turn_rad": _round(_mean(rows["turn"])),
             "mean_R": _round(_mean(rows["R"])),
             "learning_share": _round(_mean(rows["learning"]), 3),
+            f"effect_per_{EFFECT_WINDOW}_maze_episodes": _effect_windows(task, rows, maze_start),
         }
     return out
 
@@ -170,7 +201,10 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
                           if isinstance(calibration, list) else None),
             "figures": calibration,
             "settings": maze_cfg.get("calibration"),
-            "config_durations": dict(maze_cfg.get("subtask_durations", [])),
+            "effect": "a primitive's effect per execution as a maze action, bigger is better: the "
+              "crawl's displacement along its own heading [m], a turn's heading change in its "
+              "own direction [rad]; per window of 50 maze episodes: mean and SD",
+    "config_durations": dict(maze_cfg.get("subtask_durations", [])),
             "bf_grid": maze_cfg.get("bf_grid"),
             "time_out_s": maze_cfg.get("max_time"),
         },
@@ -194,7 +228,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
             "describe": final.describe(),
         },
         "subtasks": _subtask_table(subtasks, [t for t, _ in maze_cfg.get("subtask_durations",
-                                                                         [])]),
+                                                                         [])], start),
     }
 
 

@@ -55,6 +55,10 @@ def test_stages_counts_and_evaluations_of_the_smoke_maze(smoke_maze: Any) -> Non
     assert maze["calibration"]["durations"] == {c["task"]: c["duration"] for c in calibration}
     subtasks = read_table(smoke_maze.path, "subtasks")
     assert sum(v["executions"] for v in maze["subtasks"].values()) == len(subtasks)
+    right = subtasks[subtasks["task"] == b"turn-right"]  # the smoke maze: 4 episodes, 1 window
+    (window,) = maze["subtasks"]["turn-right"]["effect_per_50_maze_episodes"]
+    assert window["maze_episodes"] == [0, 49] and window["executions"] == len(right)
+    assert np.isclose(window["effect_mean"], -right["turn"].mean(), atol=1e-4)  # its direction
     goals = ep["return"][ep["task"] == b"maze"] >= 10.0
     assert maze["goals_learning"] == int(goals.sum())
     assert (maze["first_goal"] is None) == (not goals.any())
