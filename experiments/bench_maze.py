@@ -45,6 +45,8 @@ DEFINITIONS = {
     "effect": "a primitive's effect per execution as a maze action, bigger is better: the "
               "crawl's displacement along its own heading [m], a turn's heading change in its "
               "own direction [rad]; per window of 50 maze episodes: mean and SD",
+    "connection": "each primitive B's effect per execution as a maze action, grouped by the "
+                  "primitive executed before it in the same maze episode (start: B came first)",
     "config_durations": "MazeConfig.subtask_durations: the durations of the 'fixed' "
                         "calibration rule (the calibrated rule replaces them when H is built)",
     "evaluation episode": "episodes of the sequence done before the evaluation point; "
@@ -150,6 +152,24 @@ def subtask_effect(task: str, rows: np.ndarray) -> np.ndarray:
     return -rows["turn"] if task == "turn-right" else rows["turn"]
 
 
+def connection_matrix(subtasks: np.ndarray) -> list[dict[str, Any]]:
+    """B's effect per execution grouped by the subtask executed before it in the same maze
+    episode ("start": B was the episode's first action), from a ``subtasks`` table."""
+    before = np.array([b"start"] * len(subtasks), dtype="S16")
+    same = subtasks["episode"][1:] == subtasks["episode"][:-1]
+    before[1:][same] = subtasks["task"][:-1][same]
+    out = []
+    for b in sorted(set(subtasks["task"].astype(str))):
+        for a in ["start", *sorted(set(subtasks["task"].astype(str)))]:
+            mine = subtasks[(subtasks["task"] == b.encode()) & (before == a.encode())]
+            if len(mine):
+                effect = subtask_effect(b, mine)
+                out.append({"before": a, "after": b, "executions": int(len(mine)),
+                            "effect_mean": float(effect.mean()),
+                            "effect_sd": float(effect.std())})
+    return out
+
+
 def _effect_windows(task: str, rows: np.ndarray, maze_start: int,
                     width: int = EFFECT_WINDOW) -> list[dict[str, Any]]:
     """The primitive's mean effect per execution in windows of ``width`` maze episodes (does it
@@ -204,6 +224,8 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
             "effect": "a primitive's effect per execution as a maze action, bigger is better: the "
               "crawl's displacement along its own heading [m], a turn's heading change in its "
               "own direction [rad]; per window of 50 maze episodes: mean and SD",
+    "connection": "each primitive B's effect per execution as a maze action, grouped by the "
+                  "primitive executed before it in the same maze episode (start: B came first)",
     "config_durations": dict(maze_cfg.get("subtask_durations", [])),
             "bf_grid": maze_cfg.get("bf_grid"),
             "time_out_s": maze_cfg.get("max_time"),
@@ -229,6 +251,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
         },
         "subtasks": _subtask_table(subtasks, [t for t, _ in maze_cfg.get("subtask_durations",
                                                                          [])], start),
+        "connection": connection_matrix(subtasks),
     }
 
 
@@ -318,6 +341,11 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                                         f"at episode {fg['episode']} (maze episode "
                                         f"{fg['maze_episode']})")
                      + f"; {m['final_evaluations']['describe']}")
+        if m["connection"]:
+            lines.append("  connection while learning (B's mean effect by the subtask before it):")
+            lines += [f"    {c['before']:>10} -> {c['after']:<10} {c['effect_mean']:+.3f} "
+                      f"(sd {c['effect_sd']:.3f}, {c['executions']} executions)"
+                      for c in m["connection"]]
     return lines
 
 

@@ -282,24 +282,22 @@ class Fusion:
         runs for T_sub(h) or until the parent task ends, learns, and updates its statistics.
         The maze's ``primitives`` mode may turn off the learning (frozen, reselect), the
         re-selection (frozen, fixed), and with both the statistics (frozen)."""
+        stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
+        if self._evaluating:  # greedy, nothing learned or counted
+            return self.greedy_subtask(sim, parent, h_space, h, rng, stop)
         fc = self.config.fusion
         sub = self.states[h_space.actions[h]]
         ptask = planning_task(parent)
-        learning = ptask.subtasks_learn and not self._evaluating
-        counted = (learning or ptask.subtasks_reselect) and not self._evaluating
-        if not self._evaluating and (sub.current is None or (ptask.subtasks_reselect
-                                                             and sub.n_t % fc.n_lsbh == 0)):
+        learning = ptask.subtasks_learn
+        counted = learning or ptask.subtasks_reselect
+        if sub.current is None or (ptask.subtasks_reselect and sub.n_t % fc.n_lsbh == 0):
             self._select(sub, rng, generate=False)
         b = sub.current
-        if b is None:  # only when evaluating before the subtask ever ran: its best module
-            b = max(sub.pool, key=lambda m: m.stats.ucb(fc.f_ucb))
-        stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
+        assert b is not None
         duration = h_space.duration(h)
         if duration is None:
             duration = ptask.subtask_duration(sub.task.name)
         policy = cast(MotorPolicy, b.policy)
-        if self._evaluating:  # greedy, nothing learned or counted
-            return policy.run_segment(sim, sub.task, rng, duration, stop, tau=0.0)
         if learning:
             res = policy.run_segment(sim, sub.task, rng, duration, stop)
         else:  # frozen or reselect: its current policy as it is
@@ -315,6 +313,36 @@ class Fusion:
             "actions": res.actions, "learning": learning}))
         self._subtask_index += 1
         return res
+
+    def greedy_subtask(self, sim: Simulator, parent: Task, h_space: HSpace, h: int,
+                       rng: np.random.Generator,
+                       stop: Callable[[Simulator], bool] | None = None,
+                       explore: bool = False) -> EpisodeResult:
+        """Action h of H as a greedy evaluation runs it: the subtask's current module (its best
+        by UCB if it has none yet) at τ = 0 (``explore``: at the module's current τ) from the
+        robot's state, for T_sub(h) or until ``stop(sim)``; nothing learned, counted or
+        selected."""
+        sub = self.states[h_space.actions[h]]
+        b = sub.current
+        if b is None:  # only before the subtask ever ran: its best module
+            b = max(sub.pool, key=lambda m: m.stats.ucb(self.config.fusion.f_ucb))
+        duration = h_space.duration(h)
+        if duration is None:
+            duration = planning_task(parent).subtask_duration(sub.task.name)
+        policy = cast(MotorPolicy, b.policy)
+        tau = cast(WfDcobModule, policy).learner.tau if explore else 0.0
+        return policy.run_segment(sim, sub.task, rng, duration, stop, tau=tau)
+
+    def hierarchy(self, name: str) -> HSpace:
+        """Task ``name``'s newest H; built now, as its next episode's supplementary LSs would
+        (calibrated from the subtasks' recent episodes), if it has none yet."""
+        st = self.states[name]
+        if not st.h_spaces:
+            self._supplementary(st)
+        if not st.h_spaces:
+            raise ValueError(f"task {name} has no hierarchical action space: its subtasks have "
+                             "no behavior modules yet")
+        return st.h_spaces[-1]
 
     # ------------------------------------------------------------------ (de)serialise
     def state_dict(self) -> dict[str, np.ndarray]:

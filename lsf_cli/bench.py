@@ -175,6 +175,43 @@ def bench_maze(run_file: Path, window: int, as_json: bool, out: Path | None) -> 
     click.echo(json.dumps(summary, indent=2) if as_json else "\n".join(summary_lines(summary)))
 
 
+@bench.command("connection")
+@click.argument("run_file", metavar="RUN.h5", type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--episode", type=int, default=None, metavar="N",
+              help="The stage snapshot to measure (default: the maze's start).")
+@click.option("--n", "n", type=int, default=10, show_default=True,
+              help="Executions per pair, each from a varied start.")
+@click.option("--seed", type=int, default=0, show_default=True, help="The measure's stream.")
+@click.option("--explore", is_flag=True,
+              help="Run each module at its current Boltzmann tau instead of greedy.")
+@click.option("--json", "as_json", is_flag=True, help="Print the results as JSON.")
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Also write the JSON here.")
+def bench_connection(run_file: Path, episode: int | None, n: int, seed: int, explore: bool,
+                     as_json: bool, out: Path | None) -> None:
+    """How well the primitives connect: from RUN's stage snapshot, greedy and in the open, each
+    primitive B after each primitive A and B alone, its effect per execution, spread, flips and
+    score (after A over alone)."""
+    from experiments.bench_connection import ConnectionMeasureError, measure
+
+    try:
+        result = measure(run_file, episode, n, seed, explore)
+    except ConnectionMeasureError as e:
+        raise BenchCliError(str(e)) from None
+    result["bench_command"] = f"lsf bench connection {run_file} --n {n} --seed {seed}" + (
+        f" --episode {episode}" if episode is not None else "") + (" --explore" * explore)
+    _write_or_fail(out, result)
+    if as_json:
+        click.echo(json.dumps(result, indent=2))
+        return
+    click.echo(f"{run_file} at episode {result['episode']} ({result['h_space']}, "
+               f"{result['n']} each):")
+    for c in result["alone"] + result["pairs"]:
+        score = "" if c.get("score") is None else f"  score {c['score']:.2f}"
+        click.echo(f"  {c['before'] or 'lying':>10} -> {c['after']:<10} {c['effect_mean']:+.3f} "
+                   f"(sd {c['effect_sd']:.3f}, {c['flips']} flipped){score}")
+
+
 @bench.command("fusion")
 @click.argument("fusion_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("baseline_file", type=click.Path(dir_okay=False, path_type=Path))
