@@ -212,6 +212,33 @@ def bench_connection(run_file: Path, episode: int | None, n: int, seed: int, exp
                    f"(sd {c['effect_sd']:.3f}, {c['flips']} flipped){score}")
 
 
+@bench.command("summary")
+@click.argument("run_files", metavar="RUN.h5...", nargs=-1, required=True,
+                type=click.Path(dir_okay=False, path_type=Path))
+@click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
+              help="The JSON to write; the Markdown page goes beside it (.md).")
+def bench_summary(run_files: tuple[Path, ...], out: Path) -> None:
+    """The maze success of HumanoidMaze runs and branches: per run its success (goals of the
+    final evaluations), first goal, goal rate and primitives' figures; per mode of the
+    primitives the successes over its complete runs, beside the paper's 9/10."""
+    from experiments.bench_maze import MazeBenchError
+    from experiments.paper_summary import markdown, summarize_runs
+    from experiments.runfile import RecordError
+
+    command = "lsf bench summary " + " ".join(map(str, run_files)) + f" --out {out}"
+    try:
+        summary = summarize_runs(run_files, command)
+    except (RecordError, MazeBenchError) as e:
+        raise BenchCliError(str(e)) from None
+    _write_or_fail(out, summary)
+    page = markdown(summary)
+    try:
+        out.with_suffix(".md").write_text(page)
+    except OSError as e:
+        raise BenchCliError(f"cannot write {out.with_suffix('.md')}: {e.strerror or e}") from None
+    click.echo(page)
+
+
 @bench.command("fusion")
 @click.argument("fusion_file", type=click.Path(dir_okay=False, path_type=Path))
 @click.argument("baseline_file", type=click.Path(dir_okay=False, path_type=Path))

@@ -108,3 +108,19 @@ def test_cli_writes_json_and_png_and_refuses_other_files(smoke_maze: Any,
         assert res.exit_code == 2, res.output
         lines = res.output.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("Error: ") and why in lines[0], res.output
+
+
+def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) -> None:
+    out = tmp_path / "summary.json"
+    res = CliRunner().invoke(cli, ["bench", "summary", str(smoke_maze.path), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    s = json.loads(out.read_text())
+    (run,) = s["runs"]
+    evals = read_table(smoke_maze.path, "evaluations")
+    final = evals[evals["episode"] == evals["episode"].max()]
+    assert (run["goals"], run["of"]) == (int(final["goal"].sum()), len(final))
+    assert run["maze_success"] == (2 * int(final["goal"].sum()) >= len(final))
+    assert s["modes"] == {"learning": {"runs": 1, "successes": int(run["maze_success"]),
+                                       "seeds": [0], "not_final": []}}
+    assert s["paper"] == {"successes": 9, "runs": 10} and "lsf bench summary" in s["command"]
+    assert "| learning |" in out.with_suffix(".md").read_text()
