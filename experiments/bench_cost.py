@@ -23,10 +23,13 @@ from typing import Any
 import h5py
 import numpy as np
 
+from tasks.base import TaskConfig
+from tasks.maze import MazeConfig
 from tasks.schedule import PAPER_SEQUENCE
 
-#: The paper's time-outs [s] (paper §4.1: 20 s for the primitive tasks; the maze's 300 s, [D]).
-TIME_OUTS = {"crawl": 20.0, "turn-left": 20.0, "turn-right": 20.0, "maze": 300.0}
+#: The time-outs [s] of the config (paper §4.1: 20 s for the primitive tasks; the maze's [D])
+TIME_OUTS = {"crawl": TaskConfig().max_time, "turn-left": TaskConfig().max_time,
+             "turn-right": TaskConfig().max_time, "maze": MazeConfig().max_time}
 RUNS_OF_REPRODUCE = 10  # make reproduce-10-runs: seeds 0-9
 #: Episodes at the end of a task's rows taken as its "typical" episode length (learned stage).
 TAIL = 100
