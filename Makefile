@@ -48,7 +48,7 @@ $(STAMP): $(REQUIREMENTS) pyproject.toml | system
 test: $(STAMP)
 	$(PY) -m pytest -q
 
-# ruff on everything, then mypy on robot/, tasks/ and lsf/ (its settings: pyproject.toml)
+# ruff on everything, then mypy on every package (its settings: pyproject.toml)
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m mypy

@@ -28,7 +28,7 @@ import tempfile
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -37,6 +37,7 @@ from experiments.bench_profile import SHARES, Profile
 from experiments.config import RunConfig, preset
 from lsf.episode import EpisodeResult
 from robot.sim import Simulator
+from tasks.maze import Maze
 
 EPISODES = ("crawl-scratch-3dof", "crawl-freed-16dof", "maze-planning")
 STEP_FUNCTIONS = ("step", "quick")
@@ -78,7 +79,7 @@ def _episode_fn(name: str, cfg: RunConfig) -> Callable[[Simulator, np.random.Gen
         task = make_task("crawl", cfg.tasks)
         return lambda sim, rng: module.run_episode(sim, task, rng)
     if name == "maze-planning":
-        maze = make_task("maze", cfg.tasks, cfg.maze)
+        maze = cast(Maze, make_task("maze", cfg.tasks, cfg.maze))
         subs = [(scratch_module(3, learner), make_task(t, cfg.tasks)) for t in SUBTASKS]
         planner = planning_module(SUBTASKS, maze_bfs(cfg.maze), maze_state, cfg.dyna,
                                   qlambda_config(learner))

@@ -118,8 +118,8 @@ class Profile:
             rebuild(sim, *args, **kw)
             t["other"] += clock() - t0
 
-        sim.step_control = step_control  # type: ignore[method-assign]
-        sim.step_controls = step_controls  # type: ignore[method-assign]
+        sim.step_control = step_control  # type: ignore[method-assign,assignment]
+        sim.step_controls = step_controls  # type: ignore[method-assign,assignment]
         sim.update_contact_filter = update_contact_filter  # type: ignore[method-assign]
         sim.reset = reset  # type: ignore[method-assign]
         return self

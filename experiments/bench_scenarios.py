@@ -58,6 +58,7 @@ def flail_range(model: Model) -> tuple[np.ndarray, np.ndarray]:
             lo.append(-FLAIL_UNLIMITED)
             hi.append(FLAIL_UNLIMITED)
         else:
+            assert j.hi is not None  # a limited joint has both limits
             margin = 0.5 * FLAIL_SHRINK * (j.hi - j.lo)
             lo.append(j.lo + margin)
             hi.append(j.hi - margin)
@@ -93,7 +94,9 @@ def crawling_targets(n_control: int, seed: int, model: Model = HUMANOID) -> np.n
     """From the lying pose, tuck and reach alternately, each held 0.25-0.5 s, cubic transitions."""
     rng = np.random.default_rng(seed)
     postures = crawl_postures(model)
-    goals, lengths, total = [], [], 0
+    goals: list[np.ndarray] = []
+    lengths: list[int] = []
+    total = 0
     while total < n_control:
         k = max(1, round(rng.uniform(*CRAWL_HOLD) / model.control_step))
         goals.append(postures[len(goals) % 2])

@@ -21,6 +21,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import cast
 
 import numpy as np
 
@@ -156,18 +157,17 @@ def summarize(pairs: list[Pair]) -> dict:
             for p in pairs
         ],
     }
-    loops = [p for p in pairs if p.python_loop is not None]
+    loops = [(p.python_loop, p.c) for p in pairs if p.python_loop is not None]
     if loops:
         out.update(
-            python_loop_us=med(p.python_loop.us_per_step for p in loops),
-            python_loop_ratio=med(p.python_loop.us_per_step / p.c.us_per_step for p in loops),
-            python_loop_cpu_us=med(p.python_loop.cpu_us_per_step for p in loops),
-            python_loop_ratio_cpu=med(p.python_loop.cpu_us_per_step / p.c.cpu_us_per_step
-                                      for p in loops),
-            python_loop_ratio_min=(min(p.python_loop.us_per_step for p in loops)
-                                   / min(p.c.us_per_step for p in loops)),
+            python_loop_us=med(py.us_per_step for py, _ in loops),
+            python_loop_ratio=med(py.us_per_step / c.us_per_step for py, c in loops),
+            python_loop_cpu_us=med(py.cpu_us_per_step for py, _ in loops),
+            python_loop_ratio_cpu=med(py.cpu_us_per_step / c.cpu_us_per_step for py, c in loops),
+            python_loop_ratio_min=(min(py.us_per_step for py, _ in loops)
+                                   / min(c.us_per_step for _, c in loops)),
         )
-        for rec, p in zip(out["pairs"], pairs, strict=True):
+        for rec, p in zip(cast(list, out["pairs"]), pairs, strict=True):
             if p.python_loop is not None:
                 rec.update(python_loop_us=p.python_loop.us_per_step,
                            python_loop_cpu_us=p.python_loop.cpu_us_per_step)

@@ -249,7 +249,8 @@ def _build(cls: type, d: dict[str, Any]) -> Any:
             continue  # the class default
         t = hints[f.name]
         v = d[f.name]
-        kwargs[f.name] = _build(t, v) if dataclasses.is_dataclass(t) else _tuples(v)
+        kwargs[f.name] = _build(typing.cast(type, t), v) if dataclasses.is_dataclass(t) \
+            else _tuples(v)
     return cls(**kwargs)
 
 

@@ -30,7 +30,7 @@ class Progress:
         self.count = 0
         self._width = 0  # length of the live line on screen (0: none)
         out = self.stream if self.stream is not None else sys.stdout
-        self.stream = out
+        self.stream = self.out = out
         isatty = getattr(out, "isatty", None)
         self.live = self.write is None and bool(isatty and isatty())
 
@@ -47,8 +47,8 @@ class Progress:
             cols = shutil.get_terminal_size((100, 24)).columns - 1
             line = line[:cols]
             pad = " " * max(self._width - len(line), 0)
-            self.stream.write("\r" + line + pad)
-            self.stream.flush()
+            self.out.write("\r" + line + pad)
+            self.out.flush()
             self._width = len(line)
             return
         text = (f"ep {ep + 1}/{self.total} {row['task']} module {row['module']} ({row['ls']}, "
@@ -58,11 +58,11 @@ class Progress:
         if self.write is not None:
             self.write(text)
         else:
-            print(text, file=self.stream, flush=True)
+            print(text, file=self.out, flush=True)
 
     def close(self) -> None:
         """End the live line (so that what follows starts on a new line)."""
         if self.live and self._width:
-            self.stream.write("\n")
-            self.stream.flush()
+            self.out.write("\n")
+            self.out.flush()
             self._width = 0

@@ -19,6 +19,7 @@ import subprocess
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, cast
 
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
@@ -151,7 +152,7 @@ def _figure(poses: PoseRecord, info: EpisodeInfo, frames: np.ndarray) -> tuple[F
     top.set_aspect("equal", adjustable="box")
     for (x1, y1), (x2, y2) in poses.walls:
         top.plot([x1, x2], [y1, y2], "-", color="0.15", lw=2.0, gid="wall")
-    style = {"facecolors": LINK_COLOURS, "edgecolors": ["k"], "linewidths": 0.4,
+    style: dict[str, Any] = {"facecolors": LINK_COLOURS, "edgecolors": ["k"], "linewidths": 0.4,
              "animated": True}
     artists = {
         # floor marks every 0.1 m: they move past as the robot does
@@ -184,7 +185,7 @@ def _draw_frame(fig: Figure, artists: dict, frames: np.ndarray, i: int, dt: floa
     artists["time"].set_text(f"t = {i * dt:4.1f} s")
     for a in artists.values():
         fig.draw_artist(a)
-    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    return np.asarray(cast(FigureCanvasAgg, fig.canvas).buffer_rgba())[..., :3].copy()
 
 
 def render_frames(poses: PoseRecord, info: EpisodeInfo, fps: float = 10.0,
@@ -193,7 +194,7 @@ def render_frames(poses: PoseRecord, info: EpisodeInfo, fps: float = 10.0,
     bodies, trace, floor marks and clock per frame (blitting)."""
     frames = np.asarray(poses.frames, dtype=np.float64)
     fig, artists = _figure(poses, info, frames)
-    canvas = fig.canvas
+    canvas = cast(FigureCanvasAgg, fig.canvas)
     canvas.draw()
     background = canvas.copy_from_bbox(fig.bbox)
     images = []

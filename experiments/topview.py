@@ -187,7 +187,7 @@ def write_gif(poses: PoseRecord, path: Path, fps: float = GIF_FPS,
     ax.add_collection(body)
     clock = ax.set_title("")
     path = Path(path)
-    writer = PillowWriter(fps=fps)
+    writer = PillowWriter(fps=fps)  # type: ignore[arg-type]  # a float fps works (frame ms)
     with writer.saving(fig, str(path), dpi=80):
         for i, outline in zip(idx, outlines, strict=True):
             body.set_verts(outline)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import click
 import numpy as np
@@ -56,7 +56,7 @@ def _stages(config: dict) -> str:
     return ", ".join(f"{t} {n}" for t, n in stages) or "?"
 
 
-def _attr_json(attrs: dict, name: str) -> object:
+def _attr_json(attrs: dict, name: str) -> Any:
     raw = attrs.get(name)
     try:
         return json.loads(raw) if raw is not None else None

@@ -50,7 +50,8 @@ def test_the_matrix_of_a_subtasks_table_groups_by_the_subtask_before() -> None:
     rows = [(7, 0, "crawl", 0.2, 0.0), (7, 1, "turn-right", 0.0, -1.0), (7, 2, "crawl", 0.1, 0.0),
             (8, 0, "crawl", 0.3, 0.0), (8, 1, "crawl", 0.5, 0.1)]
     table = np.zeros(len(rows), dtype=SUBTASK_DTYPE)
-    for name, column in zip(("episode", "index", "task", "displacement", "turn"), zip(*rows),
+    for name, column in zip(("episode", "index", "task", "displacement", "turn"),
+                            zip(*rows, strict=True),
                             strict=True):
         table[name] = column
     got = {(c["before"], c["after"]): (c["executions"], c["effect_mean"])

@@ -54,11 +54,12 @@ def _write_failure(path: Any, e: BaseException) -> RunWriteError:
 
 def _row(dtype: np.dtype, values: Mapping[str, Any]) -> np.ndarray:
     row = np.zeros(1, dtype=dtype)
-    for name in dtype.names:
+    names = dtype.names or ()
+    for name in names:
         if name in values:
             v = values[name]
             row[name] = v.encode() if isinstance(v, str) else v
-    unknown = set(values) - set(dtype.names)
+    unknown = set(values) - set(names)
     if unknown:
         raise KeyError(f"unknown columns {sorted(unknown)}")
     return row
