@@ -10,6 +10,10 @@ its first N episodes are FROM's, and the request may differ from FROM's config o
 shaped none of them: the seed, the episode count, the stages after N, the maze-only sections
 when the maze starts at or after N, and the fields of TASK_SCOPED_FIELDS when their tasks start at
 or after N.
+
+A change of machine: a resume (a branch) whose arithmetic (experiments.runfile.arithmetic) differs
+in a deciding field from the run's start (from what computed the snapshot) goes on, with a notice
+that the continuation will not be bit-identical to what the first machine computed.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import fcntl
 import json
 import os
 import tempfile
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +38,8 @@ from experiments.config import (
     with_legacy_values,
 )
 from experiments.runfile import inspect_run_file
+from experiments.runfile.arithmetic import computed, continuation_notice
+from lsf import arithmetic
 from tasks.schedule import Schedule
 
 #: Fields that may change when a run is continued (--episodes may grow).
@@ -231,7 +237,17 @@ def _refuse_other_options(out: Path, diffs: list[str]) -> None:
 
 def plan(config: RunConfig, out: Path, resume: bool, force: bool,
          branch: Branch | None = None) -> Start:
-    """Check that the run can start as asked, before any work; nothing is written."""
+    """Check that the run can start as asked, before any work; nothing is written. Its notices
+    say, once per process, that the arithmetic is not pinned (lsf.arithmetic)."""
+    if arithmetic.state().bad_switch:
+        raise RunError(arithmetic.state().why)
+    start = _plan(config, out, resume, force, branch)
+    once = arithmetic.notice_once()
+    return replace(start, notices=(*start.notices, once)) if once else start
+
+
+def _plan(config: RunConfig, out: Path, resume: bool, force: bool,
+          branch: Branch | None) -> Start:
     state = inspect_run_file(out)
     has_ckpt = checkpoint.exists(out)
     if branch is not None:
@@ -260,7 +276,8 @@ def plan(config: RunConfig, out: Path, resume: bool, force: bool,
                  if c.episodes_done < resumed.episodes else
                  f"{out} is complete ({c.episodes_done} episodes): nothing to run")
         where += f" (the run file was {rebuilt}: rebuilt from its checkpoint)" if rebuilt else ""
-        return Start(resumed, c, tuple(n for n in (c.notice, where, kept) if n))
+        moved = continuation_notice(c.meta.get("arithmetic"), f"resuming {out}")
+        return Start(resumed, c, tuple(n for n in (c.notice, where, kept, moved) if n))
     if state.kind == "missing":
         return Start(config)  # nothing to resume: a new run (`make run` resumes or starts)
     if state.kind == "damaged":
@@ -299,6 +316,8 @@ def _plan_branch(config: RunConfig, out: Path, force: bool, branch: Branch,
         "source_git_commit": c.meta.get("git_commit", "unknown"),
         "source_command": c.meta.get("command", ""),
         "snapshot": c.path.name if c.path is not None else "",
+        "source_arithmetic": computed(c.meta, branch.episode - 1),
     }
     note = f"branching {src} at episode {branch.episode} into {out} with seed {config.seed}"
-    return Start(config, c, tuple(n for n in (c.notice, note) if n), provenance)
+    moved = continuation_notice(provenance["source_arithmetic"], f"branching {src}")
+    return Start(config, c, tuple(n for n in (c.notice, note, moved) if n), provenance)

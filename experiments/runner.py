@@ -51,6 +51,7 @@ from experiments.resume import (
     saved_config,
 )
 from experiments.runfile import TABLES, Recorder, RunWriteError, git_commit, versions
+from experiments.runfile.arithmetic import fingerprint
 from experiments.signals import Interrupted, StopRequest
 from lsf.engine import Fusion
 from lsf.single_ls import SingleLS
@@ -216,7 +217,7 @@ def _begin(config: RunConfig, out: Path, start: Start, command: str) -> _Live:
     sim = Simulator(config.physics.sim_config())
     commit = git_commit()
     meta: dict[str, Any] = {"config": config.to_dict(), "git_commit": commit,
-                            "versions": versions()}
+                            "versions": versions(), "arithmetic": fingerprint()}
     boundaries = frozenset(Schedule.of(config.stages).boundaries)
     c = start.ckpt
     if c is not None:
@@ -225,13 +226,14 @@ def _begin(config: RunConfig, out: Path, start: Start, command: str) -> _Live:
             agent.fill_recent(episode_dicts(c.tables["episodes"]))  # type: ignore[union-attr]
     if c is not None and start.branch is None:  # resume
         rng = checkpoint.restore_rng(c.meta["rng"])
-        for key in ("command", "branch", "calibration"):
+        here = meta.pop("arithmetic")  # the run's own is its start's (if it recorded one)
+        for key in ("command", "branch", "calibration", "arithmetic"):
             if key in c.meta:
                 meta[key] = c.meta[key]
         meta.setdefault("command", command)
         first, tables, poses = c.episodes_done, c.tables, dict(c.poses)
         meta["resumes"] = [*c.meta.get("resumes", []), {
-            "command": command, "episode": first, "git_commit": commit}]
+            "command": command, "episode": first, "git_commit": commit, "arithmetic": here}]
     elif c is not None:  # branch: the source's first episodes, then a new stream
         first, tables, poses = c.episodes_done, c.tables, dict(c.poses)
         rng = branch_rng(config.seed, first)

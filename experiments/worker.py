@@ -17,10 +17,12 @@ from __future__ import annotations
 
 import os
 
-# One BLAS thread per process (see lsf_cli/__init__.py), before numpy loads in a spawned worker.
-BLAS_ENV = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
-for _var, _value in BLAS_ENV.items():
-    os.environ.setdefault(_var, _value)
+from lsf import arithmetic
+
+# Before numpy loads in a spawned worker: one BLAS thread and the pinned arithmetic
+# (lsf/arithmetic.py); BLAS_ENV is what the pool's workers and Ray's tasks start with.
+arithmetic.set_up()
+BLAS_ENV = arithmetic.worker_env()
 
 import signal  # noqa: E402
 import socket  # noqa: E402

@@ -1,9 +1,7 @@
 """The `lsf` command line."""
 
-import os
+from lsf.arithmetic import set_up
 
-# One BLAS thread per run: the learners' vectors are small, and a multi-threaded OpenBLAS spins
-# its threads against the physics on a loaded machine (measured here: a daxpy of 10^4 values
-# 35x slower). Runs go parallel by process (make reproduce-10-runs). Set before numpy loads.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+# Before numpy loads: one BLAS thread, and the same BLAS kernels and numpy SIMD paths on every
+# x86-64 machine with AVX2 and FMA (lsf/arithmetic.py). Runs go parallel by process.
+set_up()

@@ -88,6 +88,14 @@ def evaluation_lines(path: Path) -> list[str]:
     return [f"maze success   {maze_success(path).describe()} ({points} evaluation points)"]
 
 
+def arithmetic_lines(attrs: dict) -> list[str]:
+    """The arithmetic fingerprint(s) the run spans (experiments.runfile.arithmetic)."""
+    from experiments.runfile.arithmetic import span_lines
+
+    spans = span_lines(attrs)
+    return [f"arithmetic     {spans[0]}", *(f"               {s}" for s in spans[1:])]
+
+
 def summary_lines(run: Run) -> list[str]:
     """`lsf show`'s text for one run."""
     from experiments.status import run_status
@@ -112,6 +120,7 @@ def summary_lines(run: Run) -> list[str]:
     if isinstance(branch, dict):
         lines.append(f"branched from  {branch.get('source')} at episode "
                      f"{branch.get('from_episode')} (its seed {branch.get('source_seed')})")
+    lines += arithmetic_lines(attrs)
     lines += ["tasks", *task_lines(run), "modules by LS", *module_lines(run)]
     lines += calibration_lines(attrs) + evaluation_lines(run.path)
     if run.pose_episodes:

@@ -1,5 +1,5 @@
-"""Shared test set-up: one BLAS thread, as the `lsf` command sets (determinism and speed), and
-simulator fixtures on the real ODE engine (no mocks).
+"""Shared test set-up: one BLAS thread and the pinned arithmetic, as the `lsf` command sets
+(determinism and speed), and simulator fixtures on the real ODE engine (no mocks).
 
 Caution for test authors: do not keep a simulator inside a reference cycle, e.g. with
 ``pytest.raises(SimulationDiverged) as excinfo`` (the traceback holds the test frame, which
@@ -10,12 +10,11 @@ free PyODE's World before its Bodies and segfault the whole test run; see
 
 from __future__ import annotations
 
-import os
+from lsf.arithmetic import set_up
 
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+set_up()  # before numpy loads: one BLAS thread, the pinned arithmetic (lsf/arithmetic.py)
 
-import importlib  # noqa: E402  (after the BLAS set-up)
+import importlib  # noqa: E402  (after the arithmetic set-up)
 from collections.abc import Callable  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -33,15 +32,27 @@ RAY_MISSING = "Ray is not installed (pip install -r requirements-ray.txt; make s
 
 #: Fixtures that make whole runs (the physics included) for the tests that read them: a test that
 #: uses one is an ``integration`` test.
-RUN_FIXTURES = frozenset({"smoke_maze", "smoke", "reference", "ref", "pool_runs"})
+RUN_FIXTURES = frozenset({"smoke_maze", "smoke", "reference", "ref", "pool_runs",
+                          "portable_runs"})
+#: Fixtures whose runs are separate processes started as the session starts (by their module's
+#: ``start_background_runs``), so that they run on the second core beside the other tests; the
+#: tests that use them run last.
+BACKGROUND_FIXTURES = frozenset({"portable_runs"})
+_background: list[Any] = []  # the modules whose background runs were started
+
+
+def _in_background(item: pytest.Item) -> bool:
+    return bool(BACKGROUND_FIXTURES.intersection(getattr(item, "fixturenames", ())))
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
-    """Tests that read a whole run are marked ``integration``; tests marked ``ray`` skip, with
-    the reason, when ``import ray`` fails."""
+    """Tests that read a whole run are marked ``integration``, and those whose runs go in the
+    background run last; tests marked ``ray`` skip, with the reason, when ``import ray``
+    fails."""
     for item in items:
         if RUN_FIXTURES.intersection(getattr(item, "fixturenames", ())):
             item.add_marker(pytest.mark.integration)
+    items.sort(key=_in_background)  # stable: the others keep their order
     ray_items = [item for item in items if item.get_closest_marker("ray")]
     if not ray_items:
         return
@@ -50,6 +61,23 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     except ImportError:
         for item in ray_items:
             item.add_marker(pytest.mark.skip(reason=RAY_MISSING))
+
+
+def pytest_collection_finish(session: pytest.Session) -> None:
+    """Start the background runs of the selected tests (BACKGROUND_FIXTURES)."""
+    if session.config.option.collectonly:
+        return
+    for item in session.items:
+        module = getattr(item, "module", None)
+        if _in_background(item) and module not in _background:
+            _background.append(module)
+            module.start_background_runs()  # type: ignore[union-attr]
+
+
+def pytest_sessionfinish(session: pytest.Session) -> None:
+    """Stop background runs still going (a session cut short) and remove their files."""
+    for module in _background:
+        module.stop_background_runs()
 
 
 def _make(config: SimConfig | None = None, pose: str | Pose | None = None) -> Simulator:

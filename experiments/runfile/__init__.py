@@ -2,8 +2,10 @@
 tables appended and flushed per episode.
 
 - attributes: ``config`` (the fully resolved config, JSON), ``versions`` (JSON), ``git_commit``,
-  ``command``, ``step_function``, ``schema``, ``resumes`` (JSON: every resume's command, episode
-  and commit), ``branch`` (JSON, a branched run only: the source run, episode and commit);
+  ``command``, ``step_function``, ``schema``, ``resumes`` (JSON: every resume's command, episode,
+  commit and arithmetic), ``branch`` (JSON, a branched run only: the source run, episode, commit
+  and arithmetic), ``arithmetic`` (JSON: the start's arithmetic fingerprint,
+  :mod:`~experiments.runfile.arithmetic`; absent in runs made before: "unknown");
 - ``episodes``: one row per episode (see EPISODE_DTYPE);
 - ``modules``: one row per behavior module ever kept (removed episode −1 while alive);
 - ``selection``: one row per (selection event, candidate module) with its UCB and probability;

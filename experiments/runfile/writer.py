@@ -112,14 +112,15 @@ class Recorder:
                 tables: Mapping[str, np.ndarray], poses: Mapping[int, Any]) -> Recorder:
         """Build the run file from a checkpoint's tables and poses next to ``out``, move it
         onto ``out`` atomically, and open it for appending. From ``meta``: the command, and the
-        attributes ``resumes`` (every resume's command, episode and commit), ``branch`` and
-        ``calibration``, so the file names every command that wrote it."""
+        attributes ``resumes`` (every resume's command, episode, commit and arithmetic),
+        ``branch``, ``calibration`` and ``arithmetic`` (the start's), so the file names every
+        command that wrote it and the arithmetic of each."""
         out = Path(out)
         tmp = out.with_name(out.name + ".tmp")
         try:
             with cls.create(tmp, config, str(meta.get("command", ""))) as rec:
                 rec.f.attrs["resumes"] = json.dumps(meta.get("resumes", []))
-                for key in ("branch", "calibration"):
+                for key in ("branch", "calibration", "arithmetic"):
                     if key in meta:
                         rec.f.attrs[key] = json.dumps(meta[key], sort_keys=True)
                 for name in TABLES:
