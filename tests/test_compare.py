@@ -8,6 +8,7 @@ import os
 import signal
 from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
@@ -241,3 +242,47 @@ def test_a_failure_names_its_agent_and_seed(tmp_path: Path) -> None:
     assert str(e.value) == (f"{failed}; scratch:3 s0, fusion s1, scratch:3 s1 stopped, "
                             "checkpointed; rerun the same command to resume them")
     assert not e.value.interrupted and e.value.exit_code == 1
+
+
+# ----------------------------------------------------- crawl stages of maze runs (--fusion-from)
+MAZE_CRAWL = 16  # episodes of the smoke maze run's crawl stage (experiments.config)
+TIMING = ("wall_s", "ode_s")
+
+
+@pytest.fixture(scope="module")
+def crawl_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """`lsf run crawl --preset smoke --seed 0 --episodes 16`: as long as the smoke maze run's
+    crawl stage (tests/conftest.py: smoke_maze, `lsf run maze --preset smoke --seed 0`)."""
+    out = tmp_path_factory.mktemp("crawl-run") / "crawl-fusion-s0.h5"
+    res = CliRunner().invoke(cli, ["run", "crawl", "--preset", "smoke", "--seed", "0",
+                                   "--episodes", str(MAZE_CRAWL), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    return out
+
+
+def _first_episodes(path: Path, n: int) -> dict[str, np.ndarray]:
+    """What a run's first ``n`` episodes wrote, but for the timing columns: their rows, the
+    modules created in them (removed: as at their end) and their selection events."""
+    episodes = read_table(path)[:n].copy()
+    for column in TIMING:
+        episodes[column] = 0.0
+    modules = read_table(path, "modules")
+    modules = modules[modules["created"] < n].copy()
+    modules["removed"][modules["removed"] >= n] = -1
+    selection = read_table(path, "selection")
+    return {"episodes": episodes, "modules": modules,
+            "selection": selection[selection["episode"] < n]}
+
+
+def test_the_crawl_stage_of_a_maze_run_is_the_crawl_run(smoke_maze: Any, crawl_run: Path
+                                                        ) -> None:
+    """Bit for bit: every row of the crawl stage of `lsf run maze` (episodes, modules,
+    selection events; not the wall times) is that of `lsf run crawl`, same seed and preset."""
+    maze, crawl = _first_episodes(smoke_maze.path, MAZE_CRAWL), _first_episodes(crawl_run,
+                                                                                 MAZE_CRAWL)
+    assert len(read_table(crawl_run)) == MAZE_CRAWL
+    assert set(read_table(smoke_maze.path)["task"][MAZE_CRAWL:]) == {b"turn-left",
+                                                                      b"turn-right", b"maze"}
+    assert len(crawl["modules"]) > 1 and len(crawl["selection"]) > MAZE_CRAWL
+    for table, rows in crawl.items():
+        assert maze[table].dtype == rows.dtype and maze[table].tobytes() == rows.tobytes(), table
