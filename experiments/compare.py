@@ -77,13 +77,19 @@ class AgentJob(Job):
     dof: int = 3
 
     def config(self) -> RunConfig:
-        return preset(self.preset_name, task=self.task, episodes=self.episodes, seed=self.seed,
-                      ls=self.ls, dof=self.dof,
-                      physics=PhysicsConfig(step_function=self.step_function))
+        return agent_config(Agent(self.ls, self.dof), self.seed, self.preset_name, self.task,
+                            self.episodes, self.step_function)
 
     @property
     def key(self) -> str:
         return f"{Agent(self.ls, self.dof).name} s{self.seed}"
+
+
+def agent_config(agent: Agent, seed: int, preset_name: str, task: str, episodes: int | None,
+                 step_function: str) -> RunConfig:
+    """The run of ``agent`` on seed ``seed`` in a comparison of these options."""
+    return preset(preset_name, task=task, episodes=episodes, seed=seed, ls=agent.ls,
+                  dof=agent.dof, physics=PhysicsConfig(step_function=step_function))
 
 
 def run_file(out_dir: Path, task: str, agent: Agent, seed: int) -> Path:

@@ -27,7 +27,8 @@ class Curves:
     R: np.ndarray
 
 
-def _comparable(config: dict[str, Any]) -> dict[str, Any]:
+def comparable(config: dict[str, Any]) -> dict[str, Any]:
+    """A run's config but for the keys its agent and seed set (AGENT_KEYS)."""
     return {k: v for k, v in config.items() if k not in AGENT_KEYS}
 
 
@@ -66,9 +67,9 @@ def load_curves(paths: Mapping[str, Sequence[Path]]) -> tuple[list[Curves], dict
                 raise CompareError(str(e).splitlines()[0] if str(e) else f"{path}: unreadable"
                                    ) from None
             if shared is None:
-                shared, first = _comparable(config), path
+                shared, first = comparable(config), path
             else:
-                diff = _first_difference(shared, _comparable(config))
+                diff = _first_difference(shared, comparable(config))
                 if diff:
                     raise CompareError(f"mixed runs: {path} and {first} differ in {diff}; "
                                        "compare runs made with the same options only")
