@@ -54,6 +54,17 @@ def _fmt(x: float | None) -> str:
     return "—" if x is None else f"{x:+.3f}"
 
 
+def _provenance(summary: dict[str, Any]) -> list[str]:
+    """The table's command, and where the fusion rows came from if they were read."""
+    lines = ["", f"Command: `{summary['command']}`"] if summary.get("command") else []
+    reused = summary.get("fusion_from")
+    if reused:
+        files = ", ".join(f"`{f}`" for f in reused["files"])
+        lines += ["", f"fusion: the first {reused['episodes']} crawl episodes of {files} "
+                      "(read, not run)."]
+    return lines
+
+
 def markdown(summary: dict[str, Any]) -> str:
     """The table as Markdown."""
     f, w = summary["final_window"], summary["moving_mean_window"]
@@ -64,6 +75,7 @@ def markdown(summary: dict[str, Any]) -> str:
         f"preset {summary['preset']}; step function {summary['step_function']}; threshold "
         f"{summary['threshold']:.4g} (episodes until the {w}-episode moving mean of the "
         "seed-mean R first exceeds it).",
+        *_provenance(summary),
         "",
         f"| agent | final-{f} R, mean over seeds | 95 % CI | CI method | IQM (final {f}) | "
         "episodes to threshold |",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import shlex
 import sys
 from pathlib import Path
 
@@ -30,6 +31,9 @@ from robot.sim import STEP_FUNCTIONS
               help="Runs at a time on this machine (default: one per core).")
 @click.option("--ray", "ray_address", metavar="ADDRESS", default=None,
               help="Send the runs to Ray (auto, HOST:PORT or local), as `lsf reproduce` does.")
+@click.option("--fusion-from", "fusion_from", metavar="'GLOB'", default=None,
+              help="Take the fusion agent's rows from the first crawl episodes of these run "
+                   "files (maze or crawl runs, one per seed; quoted), instead of running it.")
 @click.option("--threshold", type=float, default=None,
               help="R for 'episodes to threshold' (default: half the best agent's final mean).")
 @click.option("--final", type=int, default=100, show_default=True,
@@ -38,7 +42,8 @@ from robot.sim import STEP_FUNCTIONS
               help="Episodes of the moving mean (threshold and figure).")
 def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
             preset_name: str, step_function: str, out: Path, jobs: int | None,
-            ray_address: str | None, threshold: float | None, final: int, window: int) -> None:
+            ray_address: str | None, fusion_from: str | None, threshold: float | None,
+            final: int, window: int) -> None:
     """Run every agent on TASK (crawl, turn-left or turn-right) for every seed with the same
     step function and episode budget, then write OUT/compare.png (and .pdf): the seed-mean R
     per episode per agent with a band across seeds; and OUT/compare.md and OUT/compare.json:
@@ -51,10 +56,18 @@ def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
     episode in progress, checkpointed (exit 143, 130, 129); a failed run exits 1.
 
     Resumable: rerun the same command after a stop; finished runs are skipped, the others
-    continue from their checkpoints."""
+    continue from their checkpoints.
+
+    With --fusion-from 'GLOB' (crawl only) the fusion agent is not run: its rows are the first
+    --episodes crawl episodes of the run files GLOB matches, one per seed (the crawl stage of
+    `lsf run maze --seed S` is the fusion crawl run of seed S), complete or not, read only (a
+    run still being written may be read); a file of another step function, of other crawl
+    settings (preset, any parameter), or with too few crawl episodes is refused, before any
+    run, with one line naming it and the difference. OUT/compare.json names the files."""
     from experiments.compare import CompareError, RunsIncomplete, parse_agents, run_agents
     from experiments.compare_curves import load_curves
     from experiments.compare_report import write_outputs
+    from experiments.compare_reuse import FUSION, reused_fusion
     from experiments.compare_stats import summarise
     from experiments.ray_runs import RayUnavailable
     from experiments.runner import RunExists
@@ -71,13 +84,21 @@ def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
             raise UsageError(f"{name} {value} must be at least 1")
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out} is a file; give a directory")
+    command = shlex.join(["lsf", *sys.argv[1:]])
     try:
-        paths = run_agents(task, agents, seeds, out, preset_name=preset_name,
-                           episodes=episodes, step_function=step_function, jobs=jobs,
-                           ray_address=ray_address, command=" ".join(["lsf", *sys.argv[1:]]),
-                           echo=click.echo)
+        reused = None if fusion_from is None else reused_fusion(
+            fusion_from, task, agents, seeds, preset_name, episodes, step_function)
+        for line in reused.describe() if reused is not None else []:
+            click.echo(line)
+        ran = [a for a in agents if reused is None or a != FUSION]
+        paths = run_agents(task, ran, seeds, out, preset_name=preset_name, episodes=episodes,
+                           step_function=step_function, jobs=jobs, ray_address=ray_address,
+                           command=command, echo=click.echo) if ran else {}
         curves, shared = load_curves(paths)
+        if reused is not None:
+            curves, shared = reused.merged(agents, curves, shared)
         summary = summarise(curves, shared, threshold, final=final, window=window)
+        summary.update(command=command, **(reused.summary() if reused is not None else {}))
         written = write_outputs(curves, summary, out, window=window)
     except (CompareError, RunExists, RayUnavailable, ValueError, PermissionError) as e:
         raise UsageError(" ".join(str(e).split())) from None

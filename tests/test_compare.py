@@ -5,11 +5,16 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
+import shutil
 import signal
+import subprocess
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import h5py
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -25,6 +30,7 @@ from experiments.compare import (
     run_file,
 )
 from experiments.compare_curves import Curves, load_curves
+from experiments.compare_reuse import rows_seed
 from experiments.compare_stats import (
     bootstrap_ci,
     episodes_to,
@@ -33,7 +39,7 @@ from experiments.compare_stats import (
     moving_mean,
     summarise,
 )
-from experiments.runfile import Recorder, read_table
+from experiments.runfile import Recorder, attr_json, open_run, read_table
 from lsf_cli.main import cli
 
 
@@ -145,6 +151,8 @@ def test_cli_bad_input_is_one_line() -> None:
         (["crawl", "--agents", "fusion,sarsa", "--out", "x"], "'sarsa' is not an agent"),
         (["crawl", "--seeds", "3-1", "--out", "x"], "is empty"),
         (["crawl", "--episodes", "0", "--out", "x"], "--episodes 0 must be at least 1"),
+        (["turn-left", "--fusion-from", "x*.h5", "--out", "x"], "--fusion-from reads crawl "
+                                                               "stages: give TASK crawl"),
     ]:
         res = runner.invoke(cli, ["compare", *args])
         assert res.exit_code == 2, res.output
@@ -286,3 +294,149 @@ def test_the_crawl_stage_of_a_maze_run_is_the_crawl_run(smoke_maze: Any, crawl_r
     assert len(crawl["modules"]) > 1 and len(crawl["selection"]) > MAZE_CRAWL
     for table, rows in crawl.items():
         assert maze[table].dtype == rows.dtype and maze[table].tobytes() == rows.tobytes(), table
+
+
+def _compare(*args: str) -> Any:
+    return CliRunner().invoke(cli, ["compare", "crawl", "--preset", "smoke", *args])
+
+
+def test_fusion_from_reads_the_fusion_rows_and_runs_the_others(smoke_maze: Any,
+                                                              crawl_run: Path,
+                                                              tmp_path: Path) -> None:
+    """The fusion agent's rows are the maze run's first 8 (those of `lsf run crawl`); scratch:3
+    runs as without --fusion-from; the JSON and the table name the file."""
+    out = tmp_path / "D"
+    pattern = str(smoke_maze.path.parent / "maze-s*.h5")
+    res = _compare("--agents", "scratch:3,fusion", "--seeds", "0", "--episodes", "8",
+                   "--fusion-from", pattern, "--out", str(out))
+    assert res.exit_code == 0, res.output
+    assert f"fusion s0: the first 8 crawl episodes of {smoke_maze.path}" in res.output
+    assert "1 runs of crawl (1 agents x 1 seeds" in res.output
+    assert _started(res.output.splitlines()) == ["scratch:3 s0"]
+    table = json.loads((out / "compare.json").read_text())
+    assert list(table["agents"]) == ["scratch:3", "fusion"] and table["episodes"] == 8
+    assert table["agents"]["fusion"]["final_R_per_seed"] == [read_table(crawl_run)["R"][:8].mean()]
+    scratch = read_table(out / "crawl-scratch-3dof-s0.h5")["R"]
+    assert table["agents"]["scratch:3"]["final_R_per_seed"] == [scratch.mean()]
+    assert table["fusion_from"] == {"pattern": pattern, "files": [str(smoke_maze.path)],
+                                    "episodes": 8}
+    assert not (out / "crawl-fusion-s0.h5").exists()
+    assert f"crawl episodes of `{smoke_maze.path}` (read, not run)" in (out / "compare.md"
+                                                                        ).read_text()
+
+
+def _refused(res: Any, message: str) -> None:
+    assert res.exit_code == 2, res.output
+    assert message in res.output and len(res.output.strip().splitlines()) == 1, res.output
+
+
+def test_fusion_from_refuses_files_that_differ(smoke_maze: Any, crawl_run: Path,
+                                               tmp_path: Path) -> None:
+    """One line naming the file and the difference, before any run; nothing written."""
+    maze = smoke_maze.path
+    out = tmp_path / "D"
+    given = ["--agents", "fusion,scratch:3", "--out", str(out), "--seeds", "0"]
+    sequence = "its sequence (crawl 16, turn-left 8, turn-right 8, maze 4)"
+    for args, message in [
+        (["--step-function", "quick"], "other step function (step, the comparison's is quick)"),
+        (["--preset", "paper"], "other crawl settings: preset (source 'smoke', now 'paper'); "),
+        (["--episodes", "17"], f"too few episodes: {sequence} starts with 16 crawl episodes, "
+                               "the comparison has 17"),
+    ]:
+        _refused(_compare(*given, "--episodes", "16", "--fusion-from", str(maze), *args),
+                 f"{maze}: {message}")
+    _refused(_compare(*given, "--seeds", "0-1", "--episodes", "16", "--fusion-from", str(maze)),
+             f"--fusion-from '{maze}' matches no run of seed 1")
+    both = tmp_path / "both"
+    both.mkdir()
+    for path in (maze, crawl_run):
+        (both / path.name).symlink_to(path)
+    _refused(_compare(*given, "--episodes", "16", "--fusion-from", str(both / "*.h5")),
+             f"{both / crawl_run.name} and {both / maze.name} are both runs of seed 0")
+    _refused(_compare(*given, "--fusion-from", str(tmp_path / "none*.h5")),
+             f"--fusion-from '{tmp_path / 'none*.h5'}' matches no file")
+    _refused(_compare("--agents", "scratch:3", "--out", str(out), "--fusion-from", str(maze)),
+             "--fusion-from reads crawl stages: give TASK crawl and the fusion agent")
+    assert not out.exists()
+
+
+#: A writer that `lsf run` could be: the run file open to append (experiments.runfile.Recorder),
+#: its rows 10..15 appended and flushed when told, open until told again.
+WRITER = """
+import sys
+from experiments.runfile import Recorder, attr_json, open_run, read_table
+rows = read_table(sys.argv[2])
+with Recorder.open(sys.argv[1]) as rec:
+    print("open", flush=True)
+    sys.stdin.readline()
+    for row in rows[10:16]:
+        rec.append("episodes", {k: row[k] for k in rows.dtype.names})
+    rec.flush()
+    print("appended", flush=True)
+    sys.stdin.readline()
+"""
+
+
+def test_fusion_from_reads_a_run_being_written(smoke_maze: Any, tmp_path: Path) -> None:
+    """A maze run cut back to 10 episodes (as an interrupted one) and open in its writer:
+    refused (10 of 16 done); once the writer has appended its 16th crawl episode, read while it
+    is still open, and never changed; the JSON records the command."""
+    live = tmp_path / "live" / "maze-s0.h5"
+    live.parent.mkdir()
+    shutil.copy(smoke_maze.path, live)
+    with h5py.File(live, "r+") as f:
+        f["episodes"].resize((10,))
+    env = {**os.environ, "OPENBLAS_NUM_THREADS": "1"}
+    writer = subprocess.Popen([sys.executable, "-c", WRITER, str(live), str(smoke_maze.path)],
+                              stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True, env=env)
+    assert writer.stdin is not None and writer.stdout is not None
+    try:
+        assert writer.stdout.readline().strip() == "open"
+        out = tmp_path / "D"
+        args = ["compare", "crawl", "--preset", "smoke", "--agents", "fusion", "--seeds", "0",
+                "--episodes", "16", "--fusion-from", str(live.parent / "*.h5"), "--out", str(out)]
+        _refused(CliRunner().invoke(cli, args), f"{live}: too few episodes: 10 of the 16 crawl "
+                                                "episodes done")
+        writer.stdin.write("append\n")
+        writer.stdin.flush()
+        assert writer.stdout.readline().strip() == "appended"
+        before = live.read_bytes()
+        lsf = Path(sys.executable).with_name("lsf")
+        res = subprocess.run([str(lsf), *args], capture_output=True, text=True, env=env,
+                             timeout=120, check=False)
+        assert res.returncode == 0, res.stderr
+        assert live.read_bytes() == before
+        writer.stdin.write("close\n")
+        writer.stdin.flush()
+        assert writer.wait(timeout=60) == 0
+    finally:
+        if writer.poll() is None:
+            writer.kill()
+    table = json.loads((out / "compare.json").read_text())
+    assert table["command"] == shlex.join(["lsf", *args])
+    R = read_table(smoke_maze.path)["R"][:MAZE_CRAWL]
+    assert table["agents"]["fusion"]["final_R_per_seed"] == [R.mean()]
+
+
+def test_a_branch_holds_its_sources_seed_before_the_branch(smoke_maze: Any, tmp_path: Path
+                                                           ) -> None:
+    """`lsf run maze --seed 1 --branch` of the seed-0 maze run at episode 16 (one turn-left
+    episode on): its crawl rows are seed 0's, served as seed 0, never as seed 1."""
+    branch = tmp_path / "runs" / "maze-s1.h5"
+    res = CliRunner().invoke(cli, ["run", "maze", "--preset", "smoke", "--seed", "1",
+                                   "--episodes", "17", "--branch", str(smoke_maze.path),
+                                   "--from-episode", "16", "--out", str(branch)])
+    assert res.exit_code == 0, res.output
+    given = ["--agents", "fusion", "--episodes", "16", "--out", str(tmp_path / "D")]
+    _refused(_compare(*given, "--seeds", "1", "--fusion-from", str(branch)),
+             f"--fusion-from '{branch}' matches no run of seed 1")
+    res = _compare(*given, "--seeds", "0", "--fusion-from", str(branch))
+    assert res.exit_code == 0, res.output
+    table = json.loads((tmp_path / "D" / "compare.json").read_text())
+    R = read_table(smoke_maze.path)["R"][:MAZE_CRAWL]
+    assert table["agents"]["fusion"]["final_R_per_seed"] == [R.mean()]
+    with open_run(branch) as f:
+        source = attr_json(f, "branch")
+    assert rows_seed(branch, {"seed": 1}, source, 16) == 0
+    with pytest.raises(CompareError, match="its first 17 episodes are of two seeds"):
+        rows_seed(branch, {"seed": 1}, source, 17)  # a branch taken before the episodes read
