@@ -6,7 +6,8 @@ through the run pool of ``lsf reproduce`` (experiments.pool, or Ray): resumable 
 (finished runs are skipped, the others continue from their checkpoints). Then
 experiments.compare_curves reads the run files, experiments.compare_stats gives the table
 (final R with its 95 % CI, IQM, episodes to a threshold) and experiments.compare_report draws
-the figure and writes the files.
+the figure and writes the files. With ``--fusion-from``, experiments.compare_reuse reads the
+fusion agent's rows from the crawl stages of existing runs instead of running it.
 """
 
 from __future__ import annotations
