@@ -35,6 +35,7 @@ from experiments.pool import run_pool
 from experiments.ray_runs import RayUnavailable, ray_connect, ray_module, run_ray
 from experiments.runfile import RecordError
 from experiments.stopping import StopSignals
+from lsf import arithmetic
 
 __all__ = ["LAST_MAZE", "MazeSuccess", "RayUnavailable", "RunsFailed", "RunsInterrupted",
            "maze_success", "run_many", "success_count"]
@@ -135,6 +136,8 @@ def _check_arguments(seeds: list[int], jobs: int | None, checkpoint_every: int) 
         raise ValueError(f"jobs={jobs} must be at least 1")
     if checkpoint_every < 1:
         raise ValueError(f"checkpoint_every={checkpoint_every} must be at least 1")
+    if arithmetic.state().bad_switch:
+        raise ValueError(arithmetic.state().why)
 
 
 def run_many(
@@ -194,6 +197,8 @@ def run_many(
         echo(f"{len(seeds)} runs of {task} (preset {preset_name}, {step_function}, {n_eps} "
              f"episodes each): {len(seeds) - len(todo)} finished, {len(todo)} to run on {where}; "
              f"per-episode lines in {out_dir}/{task}-s<seed>.log")
+        if notice := arithmetic.notice_once():  # the runs get this process's arithmetic
+            echo(notice)
         tracker = _Tracker(todo, len(seeds) - len(todo), echo, status_every)
         if todo:
             out_dir.mkdir(parents=True, exist_ok=True)

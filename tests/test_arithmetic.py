@@ -105,6 +105,25 @@ def test_an_unknown_switch_value_is_refused_in_one_line(x86: str) -> None:
     assert "LSF_ARITHMETIC='fast'" in res.stderr and not (Path(x86).parent / "never.h5").exists()
 
 
+def test_lsf_reproduce_native_says_so_once_and_its_runs_record_it(tmp_path: Path) -> None:
+    """`lsf reproduce` under LSF_ARITHMETIC=native says once that it is not pinned, and its
+    workers' run files record the same; an unknown value is one line, exit 2, no run."""
+    args = [LSF, "reproduce", "--seeds", "0", "--preset", "smoke", "--episodes", "1", "--jobs",
+            "1", "--out", str(tmp_path / "r"), "--figures", str(tmp_path / "f")]
+    res = subprocess.run(args, capture_output=True, text=True, timeout=300,
+                         env=clean_env(LSF_ARITHMETIC="native"))
+    assert res.returncode == 0, res.stderr
+    assert (res.stdout + res.stderr).count("arithmetic not pinned (LSF_ARITHMETIC=native)") == 1
+    with h5py.File(tmp_path / "r" / "maze-s0.h5", "r") as f:
+        fp = json.loads(f.attrs["arithmetic"])
+    assert not fp["pinned"] and fp["pinning"] == "LSF_ARITHMETIC=native"
+    bad = subprocess.run(args[:-4] + ["--out", str(tmp_path / "b"), "--figures",
+                                      str(tmp_path / "g")], capture_output=True, text=True,
+                         timeout=120, env=clean_env(LSF_ARITHMETIC="fast"))
+    assert bad.returncode == 2 and bad.stderr.count("\n") == 1, bad.stderr
+    assert "LSF_ARITHMETIC='fast'" in bad.stderr and not list(tmp_path.glob("b/*.h5"))
+
+
 # ----------------------------------------------------------------------------- in effect
 def child_fingerprint(env: dict[str, str], first: str = "import lsf_cli; ") -> dict[str, Any]:
     """The fingerprint of a fresh Python that imports ``first`` (ImportWarnings are errors:
