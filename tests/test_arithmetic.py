@@ -330,6 +330,23 @@ def test_a_branch_on_other_arithmetic_says_so(smoke_maze: Any, tmp_path: Path) -
                                                                   "from episode 16"]
 
 
+def test_a_checkpoint_made_before_the_fingerprint_resumes_as_unknown(tmp_path: Path) -> None:
+    """A checkpoint without a fingerprint (lsf before issue 17) resumes without the line; the
+    run then spans "unknown" and this machine's arithmetic."""
+    old = tmp_path / "old.h5"
+    lsf_cli(*CRAWL, "--episodes", 2, "--out", old)
+    with h5py.File(checkpoint.checkpoint_path(old), "r+") as f:
+        meta = json.loads(f.attrs["meta"])
+        del meta["arithmetic"]
+        f.attrs["meta"] = json.dumps(meta, sort_keys=True)
+        f.attrs["digests"] = json.dumps(digests(f), sort_keys=True)
+    out = lsf_cli(*CRAWL, "--episodes", 3, "--out", old, "--resume")
+    assert "at episode 2/3" in out and "bit-identical" not in out
+    lines = span_lines(attrs_of(old))
+    assert lines[0] == f"from episode 0: {UNKNOWN} (not recorded: lsf before issue 17)"
+    assert lines[1].startswith("from episode 2: pinned;") and len(lines) == 2
+
+
 def test_runs_made_before_the_fingerprint_read_unknown() -> None:
     old = ROOT / "bench" / "results" / "runs" / "crawl-fusion-quick-s0.h5"
     with h5py.File(old, "r") as f:

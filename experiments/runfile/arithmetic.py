@@ -84,8 +84,8 @@ def blas() -> dict[str, dict[str, str]]:
 
     out: dict[str, dict[str, str]] = {}
     for path in _loaded_openblas():
-        owner = path.parent.name.removesuffix(".libs") if path.parent.name.endswith(
-            ".libs") else path.name
+        folder = path.parent.name  # numpy.libs, scipy.libs: the wheel that carries it
+        owner = folder.removesuffix(".libs") if folder.endswith(".libs") else path.name
         try:
             lib = ctypes.CDLL(str(path))
         except OSError:
@@ -106,7 +106,7 @@ def numpy_dispatch() -> dict[str, str]:
 
 
 def _command(cmd: list[str]) -> str:
-    """A command's first output line, or "absent"."""
+    """A command's first output line ("absent" without the command, else "unknown" on failure)."""
     if shutil.which(cmd[0]) is None:
         return "absent"
     try:
