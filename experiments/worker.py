@@ -99,7 +99,8 @@ def run_seed(job: Job, early: EarlyStop | None = None) -> JobResult:
             if early is not None and early.count:
                 raise RunStopped("stopped before it started")
             run(config, path, resume=True, checkpoint_every=job.checkpoint_every,
-                command=job.command, progress=after_episode)
+                command=job.command, progress=after_episode,
+                notify=lambda note: write(f"# {note}"))  # e.g. a resume on other arithmetic
         except RunStopped:
             log.write("# stopped before it started\n")
             raise

@@ -14,8 +14,9 @@ before numpy loads (stdlib only here), :func:`set_up` sets
 
 The process is left unpinned, and says so once (:func:`notice_once`), with
 ``LSF_ARITHMETIC=native``, when the CPU lacks avx2/fma, when the environment set one of those
-variables to another value (kept: some machines set ``OPENBLAS_CORETYPE`` on purpose) or set
-``NPY_ENABLE_CPU_FEATURES`` (numpy refuses both), and when numpy was loaded first (too late).
+variables (or ``OPENBLAS_NUM_THREADS``) to another value (kept: some machines set
+``OPENBLAS_CORETYPE`` on purpose) or set ``NPY_ENABLE_CPU_FEATURES`` (numpy refuses both), and
+when numpy was loaded first (too late).
 The CLI, the pool's workers, Ray's tasks (:func:`worker_env`), ``lsf.envs`` and the tests call
 :func:`set_up`; what took effect is read back into each run file
 (experiments.runfile.arithmetic).
@@ -32,6 +33,7 @@ from dataclasses import dataclass
 #: One BLAS thread per process (a threaded OpenBLAS spins against the physics on a loaded
 #: machine: a daxpy of 10^4 values measured 35x slower); runs go parallel by process.
 THREADS = {"OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"}
+BLAS_THREADS = "OPENBLAS_NUM_THREADS"
 CORETYPE = "Haswell"  # OpenBLAS's AVX2+FMA kernels
 #: numpy 2.4's dispatch targets above AVX2 (other names only raise a hidden ImportWarning).
 NPY_DISABLED = ("X86_V4", "AVX512_ICL", "AVX512_SPR")
@@ -90,6 +92,8 @@ def decide(env: MutableMapping[str, str], numpy_loaded: bool,
         return Pinning(False, f"this CPU lacks {' and '.join(missing)}")
     kept = [f"{k}={env[k]}" for k in (*PINNED, NPY_ENABLE)
             if k in env and env[k] != PINNED.get(k)]
+    if env.get(BLAS_THREADS, "1") != "1":  # OpenBLAS reads it before OMP_NUM_THREADS
+        kept.append(f"{BLAS_THREADS}={env[BLAS_THREADS]}")
     if kept:
         return Pinning(False, f"the environment set {', '.join(kept)} (kept)")
     if all(env.get(k) == v for k, v in PINNED.items()):

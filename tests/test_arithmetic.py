@@ -74,6 +74,7 @@ def test_a_clean_environment_is_pinned(x86: str) -> None:
     ({"LSF_ARITHMETIC": "native"}, False, "LSF_ARITHMETIC=native"),
     ({"OPENBLAS_CORETYPE": "SkylakeX"}, False, "OPENBLAS_CORETYPE=SkylakeX (kept)"),
     ({"NPY_ENABLE_CPU_FEATURES": "X86_V3"}, False, "NPY_ENABLE_CPU_FEATURES=X86_V3 (kept)"),
+    ({"OPENBLAS_NUM_THREADS": "2"}, False, "OPENBLAS_NUM_THREADS=2 (kept)"),
     ({}, True, "numpy was loaded before"),
 ])
 def test_what_leaves_it_unpinned_is_kept_and_named(x86: str, env: dict[str, str],
@@ -107,7 +108,7 @@ def test_an_unknown_switch_value_is_refused_in_one_line(x86: str) -> None:
 
 def test_lsf_reproduce_native_says_so_once_and_its_runs_record_it(tmp_path: Path) -> None:
     """`lsf reproduce` under LSF_ARITHMETIC=native says once that it is not pinned, and its
-    workers' run files record the same; an unknown value is one line, exit 2, no run."""
+    workers' run files and logs say the same; an unknown value is one line, exit 2, no run."""
     args = [LSF, "reproduce", "--seeds", "0", "--preset", "smoke", "--episodes", "1", "--jobs",
             "1", "--out", str(tmp_path / "r"), "--figures", str(tmp_path / "f")]
     res = subprocess.run(args, capture_output=True, text=True, timeout=300,
@@ -117,6 +118,8 @@ def test_lsf_reproduce_native_says_so_once_and_its_runs_record_it(tmp_path: Path
     with h5py.File(tmp_path / "r" / "maze-s0.h5", "r") as f:
         fp = json.loads(f.attrs["arithmetic"])
     assert not fp["pinned"] and fp["pinning"] == "LSF_ARITHMETIC=native"
+    log = (tmp_path / "r" / "maze-s0.log").read_text()  # the run's own notices
+    assert "\n# arithmetic not pinned (LSF_ARITHMETIC=native)" in log
     bad = subprocess.run(args[:-4] + ["--out", str(tmp_path / "b"), "--figures",
                                       str(tmp_path / "g")], capture_output=True, text=True,
                          timeout=120, env=clean_env(LSF_ARITHMETIC="fast"))
@@ -144,6 +147,7 @@ def test_the_pinning_takes_effect_in_both_openblas_libraries_and_numpy() -> None
     assert fp["pinned"], fp["pinning"]
     assert {k: v["corename"] for k, v in fp["blas"].items()} == {"numpy": "Haswell",
                                                                  "scipy": "Haswell"}
+    assert {v["threads"] for v in fp["blas"].values()} == {"1"}
     assert fp["numpy_dispatch"]["exp.dd"] in ("X86_V3", "baseline(X86_V2)")
     assert not [k for k, v in fp["numpy_dispatch"].items() if "X86_V4" in v or "AVX512" in v]
 
@@ -154,6 +158,8 @@ def test_the_pinning_takes_effect_in_both_openblas_libraries_and_numpy() -> None
     ({"NPY_DISABLE_CPU_FEATURES": "X86_V3"}, "import lsf_cli; ", "Haswell", "baseline(X86_V2)",
      "NPY_DISABLE_CPU_FEATURES=X86_V3 (kept)"),
     ({"LSF_ARITHMETIC": "native"}, "import lsf_cli; ", None, None, "LSF_ARITHMETIC=native"),
+    ({"OPENBLAS_NUM_THREADS": "2"}, "import lsf_cli; ", "Haswell", None,
+     "OPENBLAS_NUM_THREADS=2 (kept)"),
     ({}, "import numpy, lsf_cli; ", None, None, "numpy was loaded before"),
 ])
 def test_the_fingerprint_reads_what_the_libraries_run(env: dict[str, str], first: str,

@@ -3,10 +3,10 @@ JSON) at its start, and in every resume (``resumes``) and branch (``branch``): w
 what the libraries actually run, and whether lsf pinned it (lsf.arithmetic).
 
 Fields: ``cpu`` (model, machine, avx2, fma, avx512f), ``blas`` (per OpenBLAS library loaded,
-``numpy`` and ``scipy``: the core name it runs, asked through ctypes, and its build line with its
-version), ``numpy_dispatch`` (numpy.lib.introspect.opt_func_info's current target of the float64
-loops of :data:`UFUNCS`), ``versions`` (Python, numpy, scipy, glibc, gcc, ODE, PyODE), ``pinned``
-and ``pinning`` (how, or why not).
+``numpy`` and ``scipy``: the core name it runs and its thread count, asked through ctypes, and its
+build line with its version), ``numpy_dispatch`` (numpy.lib.introspect.opt_func_info's current
+target of the float64 loops of :data:`UFUNCS`), ``versions`` (Python, numpy, scipy, glibc, gcc,
+ODE, PyODE), ``pinned`` and ``pinning`` (how, or why not).
 
 :data:`DECIDING` are the fields that decide the bits: the core names and BLAS builds, the
 dispatch targets, the versions, the pinning, and avx2 and fma (glibc's libm picks its FMA code
@@ -39,6 +39,8 @@ CORENAME_SYMBOLS = ("scipy_openblas_get_corename64_", "scipy_openblas_get_corena
                     "openblas_get_corename64_", "openblas_get_corename")
 CONFIG_SYMBOLS = ("scipy_openblas_get_config64_", "scipy_openblas_get_config",
                   "openblas_get_config64_", "openblas_get_config")
+THREADS_SYMBOLS = ("scipy_openblas_get_num_threads64_", "scipy_openblas_get_num_threads",
+                   "openblas_get_num_threads64_", "openblas_get_num_threads")
 
 
 def _cpu() -> dict[str, Any]:
@@ -66,14 +68,16 @@ def _loaded_openblas() -> list[Path]:
     return sorted(Path(p) for p in paths if p.startswith("/") and ".so" in p)
 
 
-def _ask(lib: ctypes.CDLL, symbols: tuple[str, ...]) -> str:
-    """The string the first of ``symbols`` the library has returns."""
+def _ask(lib: ctypes.CDLL, symbols: tuple[str, ...], restype: Any = ctypes.c_char_p) -> str:
+    """What the first of ``symbols`` the library has returns, as text."""
     for name in symbols:
         fn = getattr(lib, name, None)
         if fn is not None:
-            fn.restype = ctypes.c_char_p
+            fn.restype = restype
             fn.argtypes = []
-            return (fn() or b"").decode(errors="replace").strip()
+            value = fn()
+            return (value or b"").decode(errors="replace").strip() if isinstance(
+                value, bytes | None) else str(value)
     return UNKNOWN
 
 
@@ -91,7 +95,8 @@ def blas() -> dict[str, dict[str, str]]:
         except OSError:
             continue
         out[owner] = {"corename": _ask(lib, CORENAME_SYMBOLS),
-                      "config": " ".join(_ask(lib, CONFIG_SYMBOLS).split())}
+                      "config": " ".join(_ask(lib, CONFIG_SYMBOLS).split()),
+                      "threads": _ask(lib, THREADS_SYMBOLS, ctypes.c_int)}
     return out
 
 
@@ -142,6 +147,9 @@ def effective_pinning(libs: dict[str, dict[str, str]], dispatch: dict[str, str])
     cores = {k: v["corename"] for k, v in libs.items()}
     if not cores or any(c.lower() != arithmetic.CORETYPE.lower() for c in cores.values()):
         return False, f"asked for {asked.why}, but OpenBLAS runs {cores or 'nothing found'}"
+    threads = {k: v.get("threads") for k, v in libs.items()}
+    if any(t != "1" for t in threads.values()):
+        return False, f"asked for {asked.why}, but OpenBLAS runs {threads} threads"
     wide = sorted(k for k, v in dispatch.items() if any(t in v for t in arithmetic.NPY_DISABLED))
     if wide:
         return False, f"asked for {asked.why}, but numpy dispatches {', '.join(wide)} wider"
