@@ -16,7 +16,6 @@ from typing import Any
 import numpy as np
 
 from robot import cloop
-from robot.compiled import step_compiled_rows
 from robot.contact import TOUCH_LOG_FLUSH
 from robot.sim import Simulator, StepReward, apply_pd
 
@@ -104,7 +103,7 @@ class Profile:
                     step_control(row, n, on_step)
                 return
             t0 = clock()
-            step_compiled_rows(sim, targets, n, on_step)  # one call, as unwrapped
+            sim.run_rows(targets, n, on_step)  # one call, as unwrapped
             t["in_step_control"] += clock() - t0
 
         def update_contact_filter() -> np.ndarray:

@@ -5,8 +5,9 @@ The simulator knows nothing of learning. Its hot path is :meth:`Simulator.step_c
 callback, thanks to category/collide bits), the explicit PD torque on every joint, one
 ``dWorldStep`` (or ``dWorldQuickStep``) and the task's per-step reward. Two implementations of
 that loop give the same results bit for bit: the compiled one (robot/cloop.c, the default,
-``SimConfig(loop="c")``; its glue is robot/compiled.py) and the Python one (``loop="python"``,
-the reference, used with a one-line warning where the library cannot be built or loaded).
+``SimConfig(loop="c")``; robot/compiled.py holds it and its touch log) and the Python one
+(``loop="python"``, the reference, used with a one-line warning where the library cannot be
+built or loaded).
 robot/world.py builds the world, robot/contact.py filters contacts, robot/kinematics.py poses.
 """
 
@@ -20,7 +21,7 @@ import numpy as np
 import ode
 
 from robot import cloop, contact
-from robot.compiled import open_loop, step_compiled, step_compiled_rows
+from robot.compiled import CompiledLoop, Steps
 from robot.contact import CONTACT_THRESHOLD, TOUCH_LOG_FLUSH
 from robot.kinematics import axis_angle, forward_kinematics, quat_to_rot, rot_to_quat
 from robot.model import BASE, Pose
@@ -73,10 +74,8 @@ class Simulator:
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark = np.zeros(self.n_links, dtype=bool)
         self._taus = [0.0] * self.n_joints
-        # The compiled loop (None: the Python loop) and its touch-mask buffer.
-        self._cloop: cloop.Loop | None = None
-        self._touch_buf = np.zeros(0, dtype=np.int64)
-        self._touch_n = 0
+        # The compiled loop with its touch-mask log (None: the Python loop).
+        self._compiled: CompiledLoop | None = None
         #: None, or CPU seconds per phase (robot.cloop.PROFILE_SLOTS) added by the compiled
         #: loop: every phase, or only the world step's if not ``profile_all`` (benchmarks).
         self.profile: np.ndarray | None = None
@@ -104,7 +103,6 @@ class Simulator:
         self.ode_seconds = 0.0
         self._filter_zi = None
         self._touch_log.clear()
-        self._touch_n = 0
         self.contact_level = np.zeros(self.n_links)
         self._touched_since_mark[:] = False
         self._bind_hot_path(w)
@@ -121,15 +119,16 @@ class Simulator:
             world.setQuickStepNumIterations(cfg.quick_iterations)
         self._group_empty = w.group.empty
         self._pd_loop = [(h.getAngle, h.getAngleRate, h.addTorque) for h in w.joints]
-        if self._cloop is not None:
-            self._cloop.close()
-            self._cloop = None
-        self._cloop = open_loop(w, self.model, cfg)
+        touch = None
+        if self._compiled is not None:
+            self._compiled.close()
+            touch, self._compiled = self._compiled.touch, None  # its buffer serves again
+        self._compiled = CompiledLoop.open(w, self.model, cfg, touch)
 
     @property
     def loop(self) -> str:
         """The loop in use since the last reset: "c" or "python"."""
-        return "c" if self._cloop is not None else "python"
+        return "c" if self._compiled is not None else "python"
 
     # ---------------------------------------------------------------- stepping
     def step_control(
@@ -145,8 +144,15 @@ class Simulator:
         """
         if self._w is None:
             raise RuntimeError("Simulator.reset() must be called before step_control()")
-        if self._cloop is not None:
-            step_compiled(self, q_target, n_steps, on_step)
+        if self._compiled is not None:
+            if len(q_target) != self.n_joints:
+                raise ValueError(f"{len(q_target)} PD targets given, need {self.n_joints}")
+            if isinstance(on_step, StepReward) or on_step is None:
+                self.run_rows(np.asarray(q_target, dtype=np.float64)[None, :], n_steps,
+                                    on_step)
+            else:  # any other per-step callable: one compiled step at a time, then it
+                self._booked(self._compiled.run(q_target, n_steps, on_step, self.profile,
+                                                self.profile_all))
             return
         if isinstance(on_step, StepReward):
             on_step = on_step.python
@@ -197,24 +203,49 @@ class Simulator:
         (one action's control steps), with the same results bit for bit. The compiled loop runs
         them in one call when ``on_step`` is a StepReward (or None) and ``step_control`` is not
         wrapped on the instance (experiments/poses.py samples poses per control step)."""
-        if (self._cloop is not None and "step_control" not in vars(self)
+        if (self._compiled is not None and "step_control" not in vars(self)
                 and (on_step is None or isinstance(on_step, StepReward))):
-            step_compiled_rows(self, targets, n_steps, on_step)
+            self.run_rows(targets, n_steps, on_step)
             return
         for row in targets:
             self.step_control(row, n_steps, on_step)
 
+    def run_rows(self, targets: np.ndarray, n_steps: int, on_step: StepReward | None) -> None:
+        """step_control(row, n_steps, on_step) for each row, in one call of the compiled loop
+        (which must be in use: ``loop == "c"``), whatever wraps the instance's methods."""
+        if self._compiled is None:
+            raise RuntimeError("run_rows needs the compiled loop (Simulator.loop == 'c')")
+        targets = np.ascontiguousarray(targets, dtype=np.float64)
+        if targets.ndim != 2 or targets.shape[1] != self.n_joints:
+            raise ValueError(f"PD target rows of shape {targets.shape} given, need (n, "
+                             f"{self.n_joints})")
+        self._booked(self._compiled.run_rows(targets, n_steps, on_step, self.profile,
+                                             self.profile_all))
+
+    def _booked(self, steps: Steps) -> None:
+        """Count the compiled loop's steps, flush a full touch log, raise on divergence."""
+        assert self._compiled is not None
+        n, ode_s, code = steps
+        self.physics_steps += n
+        self.time = self.physics_steps * self.dt
+        self.ode_seconds += ode_s
+        if self._compiled.touch_n > TOUCH_LOG_FLUSH:
+            self.update_contact_filter()
+        if code != cloop.OK:
+            self._check_divergence()  # the same checks in Python, for the same message
+            raise SimulationDiverged(f"divergence at t={self.time:.4f} s")  # unreachable
+
     @property
     def contact_points(self) -> int:
         """Contact points created since the reset, summed over physics steps."""
-        if self._cloop is not None:
-            return self._cloop.contacts
+        if self._compiled is not None:
+            return self._compiled.loop.contacts
         return self._counters[0]
 
     def last_torques(self) -> np.ndarray:
         """The 17 PD torques applied in the last physics step (clipped to ±tau_max)."""
-        if self._cloop is not None:
-            return self._cloop.taus.copy()
+        if self._compiled is not None:
+            return self._compiled.loop.taus.copy()
         return np.array(self._taus)
 
     def _check_divergence(self) -> None:
@@ -244,8 +275,10 @@ class Simulator:
         Returns the filtered contact level per link; a link counts as touching the floor while
         its level is above 0.1. Whether a link touched since :meth:`mark_contacts` is kept too.
         """
-        if self._touch_n:
-            masks = self._touch_buf[: self._touch_n]
+        compiled = self._compiled if self._compiled is not None and self._compiled.touch_n \
+            else None
+        if compiled is not None:
+            masks = compiled.take_masks()
         elif self._touch_log:
             masks = np.asarray(self._touch_log, dtype=np.int64)
             self._touch_log.clear()
@@ -257,10 +290,8 @@ class Simulator:
         if self._filter_zi is None:
             # reset at the episode's first step, pre-run to steady state on that step's flags
             self._filter_zi = contact.initial_state(b, a, masks[0], self.n_links)
-        if self._touch_n:  # the compiled loop's masks: the same filter in C (robot/cloop.c)
-            assert self._cloop is not None
-            self._touch_n = 0
-            self.contact_level = self._cloop.contact_filter(
+        if compiled is not None:  # the compiled loop's masks: the same filter in C (cloop.c)
+            self.contact_level = compiled.loop.contact_filter(
                 b / a[0], a / a[0], masks, self._filter_zi, CONTACT_THRESHOLD,
                 self.contact_level, self._touched_since_mark)
             return self.contact_level

@@ -53,7 +53,7 @@ def test_hinges_are_found_in_joint_order(lib: object) -> None:
     sim = Simulator(SimConfig(loop="c"))
     sim.reset("lying")
     assert sim.loop == "c"
-    assert np.array_equal(sim._cloop.angles(), sim.joint_angles())
+    assert np.array_equal(sim._compiled.loop.angles(), sim.joint_angles())
 
 
 @pytest.mark.parametrize("step_function", STEP_FUNCTIONS)
@@ -233,7 +233,7 @@ def test_contact_filter_matches_scipy_lfilter_bit_for_bit(lib: object) -> None:
 
     sim = Simulator(SimConfig(loop="c"))
     sim.reset("lying")
-    loop = sim._cloop
+    loop = sim._compiled.loop
     b, a = filter_coefficients(HUMANOID.time_step)
     rng = np.random.default_rng(5)
     n_links = len(HUMANOID.links)
