@@ -21,7 +21,7 @@ from robot.sim import SimConfig
 from tasks.base import TaskConfig
 from tasks.maze import MazeConfig
 from tasks.maze_calibration import CalibrationConfig
-from tasks.schedule import PAPER_SEQUENCE
+from tasks.schedule import PAPER_SEQUENCE, ScheduleConfig
 
 
 @dataclass(frozen=True)
@@ -67,6 +67,7 @@ class RunConfig:
     tasks: TaskConfig = field(default_factory=TaskConfig)
     maze: MazeConfig = field(default_factory=MazeConfig)
     dyna: DynaConfig = MAZE_DYNA
+    schedule: ScheduleConfig = field(default_factory=ScheduleConfig)
     preset: str = "paper"
 
     def __post_init__(self) -> None:
@@ -86,6 +87,9 @@ class RunConfig:
             raise ValueError(f"seed={self.seed!r} must be a non-negative integer")
         if self.episodes < 1:
             raise ValueError(f"episodes={self.episodes!r} must be at least 1")
+        if self.schedule.mixed and self.task != "maze":
+            raise ValueError("--primitive-schedule mixed chains the primitives of the "
+                             "HumanoidMaze sequence: use it with the task maze")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -135,6 +139,7 @@ def preset(name: str, task: str = "crawl", episodes: int | None = None,
                 ("crawl", 0.4), ("turn-left", 0.4), ("turn-right", 0.4)),
                 calibration=CalibrationConfig(duration_range=(0.2, 0.4))),
             dyna=DynaConfig(n_planning=5, alpha_p=0.1, p_min=0.1, alpha_m=0.1),
+            schedule=ScheduleConfig(chain_segment=0.15),  # 3-4 segments in a 0.5 s episode
         )
     if task == "maze":
         stages = SEQUENCES[name]
@@ -193,6 +198,10 @@ LEGACY_VALUES: dict[str, Any] = {
     "maze.eval_start_radius": 0.0,
     "maze.eval_start_heading": 0.0,
     "maze.success_fraction": 2 / 3,
+    # the primitive schedule (issue 19): the paper's sequential one
+    "schedule.primitive_schedule": "sequential",
+    "schedule.mixed_share": 0.25,
+    "schedule.chain_segment": 2.0,
 }
 
 #: Fields that the CLI sets and that must match for --resume (the rest is the run's own).
@@ -202,11 +211,17 @@ IDENTITY_FIELDS = ("task", "ls", "dof", "seed", "preset", "physics.step_function
 #: Config sections that shape only the maze stage: a --branch taken before the maze may change them.
 MAZE_ONLY_SECTIONS = ("maze", "dyna")
 
-#: Fields that shape only some tasks (besides MAZE_ONLY_SECTIONS): a --branch taken before every
-#: stage of those tasks may change them.
+#: Fields (or whole sections) that shape only some tasks (besides MAZE_ONLY_SECTIONS): a --branch
+#: taken before every stage of those tasks may change them. The schedule shapes no episode
+#: before the turn-left stage's (the first stage has no chained episodes).
 TASK_SCOPED_FIELDS: dict[str, tuple[str, ...]] = {
     "tasks.turn_abbreviation_scale": ("turn-left", "turn-right"),
+    "schedule": ("turn-left", "turn-right"),
 }
+
+#: Sections a --branch takes from its source unless its options set them (the maze-only
+#: sections and the primitive schedule): a branch compares no other settings by accident.
+SOURCE_SECTIONS = (*MAZE_ONLY_SECTIONS, "schedule")
 
 
 def leaf_paths(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:

@@ -26,6 +26,7 @@ from experiments import checkpoint
 from experiments.config import (
     IDENTITY_FIELDS,
     MAZE_ONLY_SECTIONS,
+    SOURCE_SECTIONS,
     TASK_SCOPED_FIELDS,
     RunConfig,
     config_from_dict,
@@ -115,8 +116,8 @@ def branch_differences(source: dict[str, Any], config: RunConfig, episode: int) 
         free |= {k for k in set(full) | set(now) if k.split(".")[0] in MAZE_ONLY_SECTIONS}
     for k, tasks in TASK_SCOPED_FIELDS.items():
         starts = [s for s in (_start_of(stages_then, t) for t in tasks) if s is not None]
-        if all(s >= episode for s in starts):
-            free.add(k)
+        if all(s >= episode for s in starts):  # the field, or every field of the section
+            free |= {p for p in set(full) | set(now) if p == k or p.startswith(f"{k}.")}
     diffs = [f"{k} (source {full.get(k)!r}, now {now.get(k)!r})"
              for k in sorted(set(full) | set(now)) if k not in free and full.get(k) != now.get(k)]
     if truncate_stages(stages_then, episode) != truncate_stages(Schedule.of(now["stages"]).stages,
@@ -129,11 +130,11 @@ def branch_differences(source: dict[str, Any], config: RunConfig, episode: int) 
 
 
 def with_source_sections(config: RunConfig, source: dict[str, Any]) -> RunConfig:
-    """``config`` with the ``source`` run's maze-only sections (MAZE_ONLY_SECTIONS: maze, dyna;
-    LEGACY_VALUES for fields it lacks): a branch compares no other maze settings by accident."""
+    """``config`` with the ``source`` run's SOURCE_SECTIONS (maze, dyna, schedule; LEGACY_VALUES
+    for fields it lacks): a branch compares no other maze or schedule settings by accident."""
     full = with_legacy_values(source)
     mine = _as_json(config)
-    mine.update({k: full[k] for k in MAZE_ONLY_SECTIONS if k in full})
+    mine.update({k: full[k] for k in SOURCE_SECTIONS if k in full})
     try:
         return config_from_dict(mine)
     except (TypeError, ValueError) as e:

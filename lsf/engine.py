@@ -8,6 +8,9 @@ The episode runs with B_next, which learns; then its reward statistics are updat
 
 The engine knows no task by name: the runner hands it a task per name of the sequence, and a
 task with subtasks (the maze) gives LS-planning its state space (lsf.protocols.PlanningTask).
+
+With the mixed primitive schedule (docs/maze.md §11) some primitive episodes are chained: B
+runs after segments of the other primitives introduced so far (:meth:`Fusion.chain`).
 """
 
 from __future__ import annotations
@@ -19,6 +22,7 @@ from typing import Any, cast
 import numpy as np
 
 from lsf import engine_state, evaluation
+from lsf.episode import Odometer
 from lsf.learners.ngnet import NGnet
 from lsf.module import BehaviorModule, DynaModule, EpisodeResult, WfDcobModule
 from lsf.protocols import FusionSettings, MotorPolicy, PlanningTask
@@ -120,10 +124,12 @@ class Fusion:
 
     def fill_recent(self, episodes: list[dict[str, Any]]) -> None:
         """Rebuild each task's recent episodes (for calibration) from the run file's episode
-        rows so far (dicts or records with task, duration, displacement, turn), as the engine
-        would have kept them."""
+        rows so far (dicts with task, duration, displacement, turn, and chained from schema 4
+        on), as the engine would have kept them: chained ones are never recent (docs/maze.md
+        §11)."""
         for name, st in self.states.items():
-            rows = [r for r in episodes if _text(r["task"]) == name][-RECENT:]
+            rows = [r for r in episodes
+                    if _text(r["task"]) == name and not r.get("chained", False)][-RECENT:]
             st.recent = [(float(r["duration"]), float(r["displacement"]), float(r["turn"]))
                          for r in rows]
         self._recent_missing = False
@@ -142,8 +148,10 @@ class Fusion:
         return evaluation.evaluate(self, sim, seed, episode, n)
 
     def episode(self, sim: Simulator, rng: np.random.Generator) -> tuple[EpisodeResult, dict]:
-        """Lines 1–15 of Algorithm 1 for the task the schedule gives this episode."""
+        """Lines 1–15 of Algorithm 1 for the task the schedule gives this episode; line 13 is a
+        chained episode (:meth:`chain`) where the mixed schedule says so."""
         name = self.schedule.task_at(self.episode_index)
+        chained = self.is_chained(self.episode_index)
         st = self.states[name]
         fc = self.config.fusion
         n = st.n_t
@@ -154,7 +162,9 @@ class Fusion:
         b = st.current
         assert b is not None
         self._subtask_index = 0
-        if isinstance(b.policy, DynaModule):  # line 13: perform the episode with B_next
+        if chained:  # line 13, mixed schedule: B after segments of the primitives so far
+            res = self.chain(sim, st, b, rng)
+        elif isinstance(b.policy, DynaModule):  # line 13: perform the episode with B_next
             h_space = self._h_space(st, b.u_space)
             res = b.policy.run_episode(
                 sim, st.task, rng,
@@ -163,11 +173,72 @@ class Fusion:
         else:
             res = cast(MotorPolicy, b.policy).run_episode(sim, st.task, rng)
         b.stats.update(res.R, fc.alpha_r)  # line 15: eqs. 1–2, σ_max
-        st.recent = [*st.recent[1 - RECENT:], (res.duration, res.displacement, res.turn)]
-        row = {"task": name, "task_episode": n, "module": b.id, "ls": b.ls, "dof": b.u_space}
+        if not chained:  # the maze calibrates from episodes from the lying start only
+            st.recent = [*st.recent[1 - RECENT:], (res.duration, res.displacement, res.turn)]
+        row = {"task": name, "task_episode": n, "module": b.id, "ls": b.ls, "dof": b.u_space,
+               "chained": chained}
         st.n_t += 1
         self.episode_index += 1
         return res, row
+
+    # ------------------------------------------------------------------ the mixed schedule
+    def is_chained(self, episode: int) -> bool:
+        """Whether the run's ``episode`` is a chained episode (tasks.schedule.Schedule.chained)."""
+        primitives = {n for n, s in self.states.items() if s.task.subtask_category is None}
+        return self.schedule.chained(episode, self.config.schedule, primitives)
+
+    def chain(self, sim: Simulator, st: TaskState, b: BehaviorModule,
+              rng: np.random.Generator) -> EpisodeResult:
+        """A chained episode of task T = ``st`` by B = ``b`` (docs/maze.md §11): T's start, then
+        segments of ``chain_segment`` s until T's max_time; each but the last a primitive drawn
+        uniformly among those introduced so far, run by its task's current module, learning;
+        the last T by B. Result: Σr and R = Σr/ΣT over B's own segments, the chain's time,
+        actions, steps and odometry. Only B's N_epsB counts the episode, once."""
+        task, cfg = st.task, self.config.schedule
+        drawn = [n for n in self.schedule.introduced(self.episode_index)
+                 if self.states[n].task.subtask_category is None]
+        task.start(sim)
+        odo, t0 = Odometer(sim), sim.time
+        n_eps: dict[int, int] = {}  # each module's N_epsB before the chain
+        ret = dur = 0.0
+        actions = 0
+        while True:
+            left = task.config.max_time - (sim.time - t0)
+            last = left <= cfg.chain_segment
+            sub = st if last else self.states[drawn[int(rng.integers(len(drawn)))]]
+            res, m = self._segment(sim, sub, left if last else cfg.chain_segment, rng, n_eps)
+            actions += res.actions
+            if m is b:
+                ret, dur = ret + res.ret, dur + res.duration
+            if last or res.diverged:
+                break
+        cast(WfDcobModule, b.policy).learner.n_episodes += 1
+        whole = odo.result(task, actions, res.diverged, False)
+        return replace(whole, ret=ret, R=ret / dur if dur > 0 else 0.0)  # paper §2.2
+
+    def _segment(self, sim: Simulator, sub: TaskState, duration: float,
+                 rng: np.random.Generator, n_eps: dict[int, int]
+                 ) -> tuple[EpisodeResult, BehaviorModule]:
+        """One segment of a chain: ``sub``'s current module from the robot's state, learning,
+        its statistics, n_T and N_epsB as they were (a "subtasks" row)."""
+        m = sub.current
+        assert m is not None  # its stage has begun
+        policy = cast(WfDcobModule, m.policy)
+        n0 = n_eps.setdefault(m.id, policy.learner.n_episodes)
+        res = policy.run_segment(sim, sub.task, rng, duration)
+        policy.learner.n_episodes = n0
+        self._subtask_row(sub.task.name, m, res, learning=True)
+        return res, m
+
+    def _subtask_row(self, task: str, b: BehaviorModule, res: EpisodeResult,
+                     learning: bool) -> None:
+        """The "subtasks" row of an execution (a maze action or a chain's segment)."""
+        self._events.append(("subtasks", {
+            "episode": self.episode_index, "index": self._subtask_index, "task": task,
+            "module": b.id, "ls": b.ls, "duration": res.duration,
+            "displacement": res.displacement, "turn": res.turn, "return": res.ret, "R": res.R,
+            "actions": res.actions, "learning": learning}))
+        self._subtask_index += 1
 
     # ------------------------------------------------------------------ Algorithm 1 parts
     def _context(self, st: TaskState) -> Context:
@@ -306,12 +377,7 @@ class Fusion:
         if counted:  # learning, fixed, reselect: statistics and the re-selection count
             b.stats.update(res.R, fc.alpha_r)
             sub.n_t += 1
-        self._events.append(("subtasks", {
-            "episode": self.episode_index, "index": self._subtask_index, "task": sub.task.name,
-            "module": b.id, "ls": b.ls, "duration": res.duration,
-            "displacement": res.displacement, "turn": res.turn, "return": res.ret, "R": res.R,
-            "actions": res.actions, "learning": learning}))
-        self._subtask_index += 1
+        self._subtask_row(sub.task.name, b, res, learning)
         return res
 
     def greedy_subtask(self, sim: Simulator, parent: Task, h_space: HSpace, h: int,

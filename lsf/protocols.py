@@ -22,6 +22,7 @@ from lsf.config import FusionConfig, LearnerConfig
 from lsf.learners.dyna import DynaConfig
 from robot.sim import Simulator
 from tasks.base import Task
+from tasks.schedule import ScheduleConfig
 
 if TYPE_CHECKING:
     from lsf.episode import EpisodeResult
@@ -101,6 +102,9 @@ class FusionSettings(Protocol):
 
     @property
     def dyna(self) -> DynaConfig: ...
+
+    @property
+    def schedule(self) -> ScheduleConfig: ...
 
 
 class SingleLSSettings(Protocol):

@@ -19,6 +19,7 @@ from robot.dof import all_configs
 from robot.model import HEAD, HUMANOID
 from robot.sim import STEP_FUNCTIONS
 from tasks.maze import MAZE_PRIMITIVES
+from tasks.schedule import PRIMITIVE_SCHEDULES
 
 
 @click.group(cls=OneLineGroup)
@@ -128,10 +129,16 @@ cli.add_command(bench)
                    "paper's: they learn and are re-selected), frozen (neither), fixed (the "
                    "module current at the maze's start learns, never re-selected) or reselect "
                    "(re-selected, no learning); with --branch, the source's.")
+@click.option("--primitive-schedule", type=click.Choice(PRIMITIVE_SCHEDULES), default=None,
+              help="sequential (default, the paper's: every crawl and turn episode from the "
+                   "lying start) or mixed (maze only: a quarter of the turn stages' episodes "
+                   "chain the primitives learned so far before the stage's own, docs/maze.md "
+                   "§11); with --branch, the source's.")
 def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
             preset_name: str | None, step_function: str | None, resume: bool, force: bool,
             checkpoint_every: int, record_poses: tuple[int, ...], branch_from: Path | None,
-            from_episode: int | None, maze_primitives: str | None) -> None:
+            from_episode: int | None, maze_primitives: str | None,
+            primitive_schedule: str | None) -> None:
     """Run TASK and record it to an HDF5 run file.
 
     TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
@@ -194,11 +201,14 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     try:
         config = preset(preset_name, task=task, episodes=episodes, ls=ls, dof=dof, seed=seed,
                         physics=PhysicsConfig(step_function=step_function))
-        if source is not None:  # a branch keeps the source's maze and Dyna settings
+        if source is not None:  # a branch keeps the source's maze, Dyna and schedule settings
             config = with_source_sections(config, source)
         if maze_primitives is not None:
             config = dataclasses.replace(config, maze=dataclasses.replace(
                 config.maze, primitives=maze_primitives))
+        if primitive_schedule is not None:
+            config = dataclasses.replace(config, schedule=dataclasses.replace(
+                config.schedule, primitive_schedule=primitive_schedule))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     stopped, code = "", 130

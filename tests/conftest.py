@@ -33,7 +33,8 @@ RAY_MISSING = "Ray is not installed (pip install -r requirements-ray.txt; make s
 
 #: Fixtures that make whole runs (the physics included) for the tests that read them: a test that
 #: uses one is an ``integration`` test.
-RUN_FIXTURES = frozenset({"smoke_maze", "smoke", "reference", "ref", "pool_runs"})
+RUN_FIXTURES = frozenset({"smoke_maze", "smoke_mixed", "smoke", "reference", "ref",
+                          "pool_runs"})
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
@@ -80,16 +81,15 @@ class SmokeRun:
     agent: Any  # lsf.engine.Fusion
 
 
-@pytest.fixture(scope="session")
-def smoke_maze(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
-    """The smoke HumanoidMaze run of seed 0 (36 episodes, in this process, a checkpoint every 4
-    episodes), made once for every test that reads it. Read it, never change it: copy the files
-    (and do not drive the agent) to work on them."""
+def _smoke_run(tmp_path_factory: pytest.TempPathFactory, name: str, **overrides: Any
+               ) -> SmokeRun:
+    """The smoke HumanoidMaze run of seed 0 with ``overrides``, in this process, a checkpoint
+    every 4 episodes."""
     import experiments.runner as runner
     from experiments.config import preset
 
-    config = preset("smoke", task="maze", seed=0)
-    out = tmp_path_factory.mktemp("smoke-maze") / "maze-s0.h5"
+    config = preset("smoke", task="maze", seed=0, **overrides)
+    out = tmp_path_factory.mktemp(name) / "maze-s0.h5"
     agents: list[Any] = []
     make_agent = runner.make_agent
 
@@ -102,3 +102,22 @@ def smoke_maze(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
         path = runner.run(config, out, checkpoint_every=4, command="pytest")
     (agent,) = agents
     return SmokeRun(config, Path(path), agent)
+
+
+@pytest.fixture(scope="session")
+def smoke_maze(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
+    """The smoke HumanoidMaze run of seed 0 (36 episodes, in this process, a checkpoint every 4
+    episodes), made once for every test that reads it. Read it, never change it: copy the files
+    (and do not drive the agent) to work on them."""
+    return _smoke_run(tmp_path_factory, "smoke-maze")
+
+
+@pytest.fixture(scope="session")
+def smoke_mixed(tmp_path_factory: pytest.TempPathFactory) -> SmokeRun:
+    """As :func:`smoke_maze`, with the mixed primitive schedule (docs/maze.md §11; the smoke
+    preset's 0.15 s segments): `lsf run maze --preset smoke --seed 0 --primitive-schedule
+    mixed --checkpoint-every 4`."""
+    from tasks.schedule import ScheduleConfig
+
+    return _smoke_run(tmp_path_factory, "smoke-mixed", schedule=ScheduleConfig(
+        "mixed", chain_segment=0.15))

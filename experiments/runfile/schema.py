@@ -10,9 +10,11 @@ from typing import Any
 
 import numpy as np
 
-SCHEMA = "lsf-run/3"  # 2: the evaluations and subtasks tables; 3: the evaluations' starts
-#: schema 1 files read as if those tables were empty; schema 2 evaluations have no start (NaN)
-SCHEMAS_READ = ("lsf-run/1", "lsf-run/2", SCHEMA)
+#: 2: the evaluations and subtasks tables; 3: the evaluations' starts; 4: episodes.chained
+SCHEMA = "lsf-run/4"
+#: schema 1 files read as if those tables were empty; schema 2 evaluations have no start (NaN);
+#: episodes before schema 4 are not chained (False)
+SCHEMAS_READ = ("lsf-run/1", "lsf-run/2", "lsf-run/3", SCHEMA)
 
 EPISODE_DTYPE = np.dtype(
     [
@@ -32,6 +34,7 @@ EPISODE_DTYPE = np.dtype(
         ("displacement", "f8"),  # base displacement along the start heading [m]
         ("turn", "f8"),  # heading change [rad]
         ("diverged", "?"),
+        ("chained", "?"),  # a chained episode of the mixed primitive schedule (docs/maze.md §11)
     ]
 )
 
@@ -78,8 +81,8 @@ EVALUATION_DTYPE = np.dtype(
 
 SUBTASK_DTYPE = np.dtype(
     [
-        ("episode", "i8"),  # the maze episode
-        ("index", "i8"),  # executions counted within the maze episode
+        ("episode", "i8"),  # the maze episode, or the chained episode (docs/maze.md §11)
+        ("index", "i8"),  # executions (segments) counted within that episode
         ("task", "S16"),  # the subtask run
         ("module", "i4"),  # its behavior module
         ("ls", "S12"),
@@ -100,7 +103,7 @@ REQUIRED_TABLES = ("episodes", "modules", "selection")  # in every schema
 
 def conform(rows: np.ndarray, dtype: np.dtype) -> np.ndarray:
     """``rows`` of an older schema in ``dtype``: columns matched by name; a column they lack
-    reads NaN if it is a float (not recorded), else zero."""
+    reads NaN if it is a float (not recorded), else zero (a bool: False)."""
     rows = np.asarray(rows)
     if rows.dtype == dtype:
         return rows
