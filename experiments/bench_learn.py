@@ -15,7 +15,8 @@ from typing import Any
 
 import numpy as np
 
-from experiments.runfile import open_run
+from experiments.curves import unchained
+from experiments.runfile import open_run, table_in
 
 
 def _mean(x: np.ndarray) -> float:
@@ -23,9 +24,10 @@ def _mean(x: np.ndarray) -> float:
 
 
 def summarize(run_path: Path, window: int = 50) -> dict[str, Any]:
-    """The benchmark figures of one run (``window`` episodes at each end)."""
+    """The benchmark figures of one run (``window`` episodes at each end; chained episodes of
+    the mixed schedule left out: experiments.curves.unchained)."""
     with open_run(run_path) as f:
-        ep = f["episodes"][...]
+        ep = unchained(table_in(f, "episodes"))
         config = json.loads(f.attrs["config"])
         command = str(f.attrs["command"])
         resumes = json.loads(f.attrs.get("resumes", "[]"))
@@ -89,7 +91,7 @@ def plot_curve(run_path: Path, out_png: Path, title: str | None = None, smooth: 
     import matplotlib.pyplot as plt
 
     with open_run(run_path) as f:
-        ep = f["episodes"][...]
+        ep = unchained(table_in(f, "episodes"))
         step_function = str(f.attrs["step_function"])
     x = ep["episode"]
     fig, (ax1, ax2) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
@@ -129,7 +131,7 @@ def compare_fusion(fusion_path: Path, baseline_path: Path, window: int = 100) ->
         raise ValueError(f"step functions differ ({fus['step_function']} vs "
                          f"{base['step_function']}): never compare the two")
     with open_run(fusion_path) as f:
-        ep = f["episodes"][...]
+        ep = unchained(table_in(f, "episodes"))
         mods = f["modules"][...]
     behaviour = mods[mods["ls"] != b"hierarchy"]
     created: dict[str, int] = {}
@@ -171,7 +173,7 @@ def plot_fusion(fusion_path: Path, baseline_path: Path, out_json: Path) -> list[
     fig, ax = plt.subplots(figsize=(8, 4))
     for path, label in ((fusion_path, "LS fusion"), (baseline_path, "single LS (baseline)")):
         with open_run(path) as f:
-            ep = f["episodes"][...]
+            ep = unchained(table_in(f, "episodes"))
         k = min(20, len(ep))
         ax.plot(ep["episode"], ep["R"], ".", ms=2, alpha=0.3)
         if k:

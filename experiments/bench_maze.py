@@ -20,13 +20,17 @@ import numpy as np
 
 from experiments.analysis import LAST_MAZE
 from experiments.bench_learn import save_png
+from experiments.curves import unchained
 from experiments.maze_success import final_evaluations, rule_of
 from experiments.runfile import attr_json, open_run, table_in
 
 DEFINITIONS = {
     "R": "Σr/T of an episode (paper §2.2); return: Σr",
     "first_R/last_R": "mean over the stage's first/last `window` episodes (fewer if the stage "
-                      "has fewer: see warnings)",
+                      "has fewer: see warnings); every per-episode mean of a stage leaves its "
+                      "chained episodes (mixed primitive schedule, docs/maze.md §11) out",
+    "chained": "a stage's chained episodes (mixed primitive schedule), counted in `episodes`, "
+               "left out of its means and windows; their segments are not maze subtasks",
     "displacement_m": "base displacement along the episode's start heading [m], mean",
     "turn_rad": "heading change of the episode [rad], + = left, mean",
     "ended_early": "share of episodes that the Σr < min_return rule ended (return < "
@@ -105,20 +109,22 @@ def _stage(ep: np.ndarray, modules: np.ndarray, task: str, index: int, start: in
                              f"there: the episodes table does not match the config")
     n = len(rows)
     state = "done" if n == configured else ("in progress" if n else "not started")
+    everything, rows = rows, unchained(rows)
     out: dict[str, Any] = {
         "index": index,
         "task": task,
         "first_episode": start,
         "configured": configured,
         "episodes": n,
+        "chained": n - len(rows),
         "state": state,
         f"first{window}": _window_stats(rows[:window], task, min_return),
         f"last{window}": _window_stats(rows[-window:], task, min_return),
         "mean_R": _round(_mean(rows["R"])),
         "mean_return": _round(_mean(rows["return"])),
-        "diverged": int(np.count_nonzero(rows["diverged"])),
-        "wall_s": round(float(rows["wall_s"].sum()), 1),
-        "simulated_s": round(float(rows["duration"].sum()), 1),
+        "diverged": int(np.count_nonzero(everything["diverged"])),
+        "wall_s": round(float(everything["wall_s"].sum()), 1),
+        "simulated_s": round(float(everything["duration"].sum()), 1),
         "modules_created": _modules_created(modules, start, end),
     }
     if task != "maze":
@@ -208,6 +214,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
     maze_cfg = config.get("maze", {})
     goal_reward = float(maze_cfg.get("goal_reward", 10.0))
     start = stage["first_episode"]
+    subtasks = subtasks[subtasks["episode"] >= start]  # not the chained episodes' segments
     rows = ep[(ep["episode"] >= start) & (ep["task"] == b"maze")]
     goals = rows["return"] >= goal_reward
     first = int(np.argmax(goals)) if np.any(goals) else None
@@ -350,8 +357,8 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
 
 
 def plot_sequence(run_path: Path, out_png: Path, smooth: int = 25) -> Path:
-    """R per episode over the whole sequence (stage boundaries marked) and the goals of the
-    greedy evaluations on a second axis."""
+    """R per episode over the whole sequence (stage boundaries marked; chained episodes marked
+    apart) and the goals of the greedy evaluations on a second axis."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -363,14 +370,17 @@ def plot_sequence(run_path: Path, out_png: Path, smooth: int = 25) -> Path:
         config = json.loads(f.attrs["config"])
         step_function = str(f.attrs.get("step_function", ""))
     fig, ax = plt.subplots(figsize=(10, 4.5))
-    x = ep["episode"]
-    ax.plot(x, ep["R"], ".", ms=2, alpha=0.4, color="C0", label="R = Σr/T per episode")
+    x, ch = ep["episode"], ep["chained"]
+    ax.plot(x[~ch], ep["R"][~ch], ".", ms=2, alpha=0.4, color="C0", label="R = Σr/T per episode")
+    if ch.any():  # marked, and left out of the running means
+        ax.plot(x[ch], ep["R"][ch], "x", ms=3, alpha=0.6, color="C2",
+                label="chained episodes (R of B's segments)")
     start, label = 0, f"running mean ({smooth}, within each stage)"
     for task, n in config["stages"]:
         ax.axvline(start, color="k", lw=0.6, ls="--")
         ax.text(start, 1.0, f" {task}", transform=ax.get_xaxis_transform(), va="top",
                 fontsize=8)
-        mine = (x >= start) & (x < start + int(n))
+        mine = (x >= start) & (x < start + int(n)) & ~ch
         k = min(smooth, int(np.count_nonzero(mine)) // 3)
         if k >= 2:
             ax.plot(x[mine][k - 1:], np.convolve(ep["R"][mine], np.ones(k) / k, mode="valid"),

@@ -19,6 +19,7 @@ Artists carry a ``gid`` naming the series: ``return:seed <s>``, ``scratch:seed <
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
@@ -39,8 +40,9 @@ from experiments.curves import (
     return_matrix,
     scratch_mask,
     task_segments,
+    unchained,
 )
-from experiments.runfile import PoseRecord, RecordError, open_run, poses_in
+from experiments.runfile import PoseRecord, RecordError, open_run, poses_in, table_in
 from experiments.runsets import (
     MixedRuns,
     RunId,
@@ -93,7 +95,7 @@ def load_run(path: Path) -> Run:
     path = Path(path)
     with open_for_reading(path) as f:
         try:
-            episodes = f["episodes"][...]
+            episodes = table_in(f, "episodes")  # the current columns (schema.conform)
             modules = f["modules"][...]
             attrs = {k: str(v) for k, v in f.attrs.items()}
             config = json.loads(attrs.get("config", "{}"))
@@ -274,6 +276,15 @@ def write_fig7(path: Path, out_dir: Path, episode: int | None = None, gif: bool 
     return written
 
 
+def _learning_curve(run: Run, echo: Echo) -> Run:
+    """``run`` without its chained episodes (docs/maze.md §11), said if it had any."""
+    kept = unchained(run.episodes)
+    if len(kept) < len(run.episodes):
+        echo(f"{run.path}: {len(run.episodes) - len(kept)} chained episodes (mixed primitive "
+             "schedule) left out of Figs. 4-6")
+    return dataclasses.replace(run, episodes=kept)
+
+
 def plot_runs(paths: Sequence[Path], out_dir: Path, figs: Sequence[str] = FIGURES,
               gif: bool = False, echo: Echo = print, allow_mixed: bool = False) -> list[Path]:
     """Every figure in ``figs`` the run files support: Figs. 4 and 6 of all runs (Fig. 4: the
@@ -285,6 +296,7 @@ def plot_runs(paths: Sequence[Path], out_dir: Path, figs: Sequence[str] = FIGURE
     if unknown:
         raise ValueError(f"unknown figures {unknown}; use some of {', '.join(FIGURES)}")
     runs = [load_run(p) for p in paths]  # every file checked before anything is written
+    runs = [_learning_curve(r, echo) for r in runs]
     ids = run_ids(runs)
     mix = check_ids(ids, allow_mixed)
     for r in runs:

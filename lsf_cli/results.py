@@ -26,14 +26,18 @@ def _first_seen(values: np.ndarray) -> list[str]:
 
 
 def task_lines(run: Run) -> list[str]:
-    """Per task: its episodes and the mean R of its last episodes."""
-    tasks = run.tasks
+    """Per task: its episodes and the mean R of its last episodes (chained ones apart)."""
+    tasks, chained = run.tasks, run.episodes["chained"]
     lines = []
     for task in _first_seen(tasks):
-        R = run.episodes["R"][tasks == task]
+        mine = tasks == task
+        R = run.episodes["R"][mine & ~chained]  # chained episodes: docs/maze.md §11
         last = R[-LAST_N:]
-        lines.append(f"  {task:<12} {len(R):>6} episodes   last R {last.mean():+.4f} "
-                     f"(mean of the last {len(last)})")
+        n_chained = int(np.count_nonzero(chained[mine]))
+        lines.append(f"  {task:<12} {int(np.count_nonzero(mine)):>6} episodes   "
+                     + (f"last R {last.mean():+.4f} (mean of the last {len(last)}"
+                        if len(last) else "last R - (none")
+                     + (f" not chained; {n_chained} chained)" if n_chained else ")"))
     return lines or ["  (no episodes yet)"]
 
 
@@ -54,6 +58,15 @@ def module_lines(run: Run) -> list[str]:
 def _stages(config: dict) -> str:
     stages = config.get("stages") or []
     return ", ".join(f"{t} {n}" for t, n in stages) or "?"
+
+
+def schedule_line(config: dict) -> str:
+    """The primitive schedule (docs/maze.md §11); runs made before it: sequential."""
+    sched = config.get("schedule") or {}
+    if sched.get("primitive_schedule", "sequential") != "mixed":
+        return "schedule       sequential (the paper's: every primitive episode lying)"
+    return (f"schedule       mixed (chained: {sched.get('mixed_share')} of each later primitive "
+            f"stage, segments of {sched.get('chain_segment')} s)")
 
 
 def _attr_json(attrs: dict, name: str) -> object:
@@ -104,6 +117,7 @@ def summary_lines(run: Run) -> list[str]:
         f"sequence       {_stages(config)}",
         f"LS             {config.get('ls', '?')}"
         + (f" (DoF {config.get('dof')})" if config.get("ls") == "scratch" else ""),
+        schedule_line(config),
         f"step function  {attrs.get('step_function') or '?'}",
         f"git commit     {attrs.get('git_commit', '?')}",
         f"seed           {config.get('seed', '?')}",
@@ -169,8 +183,8 @@ def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool,
 @click.argument("run_file", metavar="F.h5", type=click.Path(dir_okay=False, path_type=Path))
 def show(run_file: Path) -> None:
     """Summarise a run file: its status (complete, interrupted, inconsistent), preset, task
-    sequence, LS, step function, tasks with their last R, modules by LS, and for the maze the
-    calibrated subtask durations and the maze success."""
+    sequence, LS, primitive schedule, step function, tasks with their last R, modules by LS,
+    and for the maze the calibrated subtask durations and the maze success."""
     from experiments import checkpoint
 
     if not run_file.is_file() and not run_file.is_dir() and checkpoint.exists(run_file):

@@ -229,3 +229,28 @@ def test_a_branch_may_set_the_schedule_before_the_turns_only(smoke_maze: Any,
     del source["schedule"]  # a run made before the schedule existed
     assert config_from_dict(source).schedule == ScheduleConfig()
 
+
+def test_readers_leave_chained_episodes_out_or_mark_them(mixed: dict[str, Any],
+                                                         tmp_path: Path) -> None:
+    """`lsf bench maze` counts them per stage and keeps their segments out of the maze's
+    subtask figures; Figs. 4-6 leave them out and say so; `lsf show` prints the schedule."""
+    from click.testing import CliRunner
+
+    from experiments.bench_maze import summarize
+    from experiments.plots import plot_runs
+    from lsf_cli.main import cli
+
+    path, sub = mixed["run"].path, mixed["subtasks"]
+    s = summarize(path, window=4)
+    assert [st["chained"] for st in s["stages"]] == [0, 2, 2, 0]
+    assert s["stages"][1]["episodes"] == 8
+    first = s["stages"][1]["first4"]  # 16, 17, 18, 20: the chained 19 left out
+    assert first["episodes"] == [16, 20]
+    assert first["R"] == round(float(np.mean(mixed["episodes"]["R"][[16, 17, 18, 20]])), 4)
+    maze_rows = int(np.count_nonzero(sub["episode"] >= 32))
+    assert sum(t["executions"] for t in s["maze"]["subtasks"].values()) == maze_rows
+    said: list[str] = []
+    plot_runs([path], tmp_path, ("6",), echo=said.append)
+    assert any("4 chained episodes" in line and "left out of Figs. 4-6" in line for line in said)
+    out = CliRunner().invoke(cli, ["show", str(path)]).output
+    assert "schedule       mixed (chained: 0.25" in out and "2 chained)" in out
