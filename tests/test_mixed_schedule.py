@@ -27,7 +27,7 @@ LSF = str(Path(sys.executable).with_name("lsf"))
 ENV = {**os.environ, "OPENBLAS_NUM_THREADS": "1", "OMP_NUM_THREADS": "1"}
 KILLED_IN_CHECKPOINT = str(Path(__file__).with_name("lsf_killed_in_checkpoint.py"))
 MIXED = ["run", "maze", "--preset", "smoke", "--seed", "0", "--primitive-schedule", "mixed",
-         "--checkpoint-every", "4"]
+         "--checkpoint-every", "4", "--episodes", "32"]
 TIMING = ("wall_s", "ode_s")
 PRIMITIVES = {"crawl", "turn-left", "turn-right"}
 
@@ -43,11 +43,21 @@ def expected_chained(stages: tuple[tuple[str, int], ...], share_quarter: bool = 
     return out
 
 
-def assert_same_tables(path: Path, reference: Path) -> None:
-    """Every table equal but the timings, bit for bit."""
+def before(name: str, rows: np.ndarray, n: int) -> np.ndarray:
+    """A table's rows as a run of the first ``n`` episodes has them."""
+    if name != "modules":
+        return rows[rows["episode"] < n]
+    rows = rows[rows["created"] < n].copy()
+    rows["removed"][rows["removed"] >= n] = -1
+    return rows
+
+
+def assert_same_tables(path: Path, reference: Path, n: int) -> None:
+    """Every table equal to the reference's first ``n`` episodes' but the timings, bit for
+    bit."""
     with open_run(path) as f, open_run(reference) as g:
         for name in TABLES:
-            a, b = f[name][...], g[name][...]
+            a, b = f[name][...], before(name, g[name][...], n)
             assert a.dtype == b.dtype and len(a) == len(b), (name, len(a), len(b))
             for col in a.dtype.names or ():
                 if col not in TIMING:
@@ -185,9 +195,10 @@ def test_a_chained_episode_updates_only_bs_statistics(mixed: dict[str, Any]) -> 
 
 def test_a_mixed_run_killed_midway_resumes_bit_identical(mixed: dict[str, Any],
                                                          tmp_path: Path) -> None:
-    """`lsf run ... --primitive-schedule mixed` SIGKILLed while it writes the checkpoint at
-    episode 24 (its 7th), after the chained episodes 19 and 23: resumed from episode 20, it
-    ends equal to the uninterrupted run."""
+    """`lsf run ... --primitive-schedule mixed --episodes 32` (the primitive stages: cheaper)
+    SIGKILLed while it writes the checkpoint at episode 24 (its 7th), after the chained
+    episodes 19 and 23: resumed from episode 20, it ends equal to the uninterrupted run's
+    first 32 episodes."""
     out = tmp_path / "k.h5"
     cmd = [sys.executable, KILLED_IN_CHECKPOINT, "7", *MIXED, "--out", str(out)]
     res = subprocess.run(cmd, capture_output=True, text=True, env=ENV, timeout=300, check=False)
@@ -196,8 +207,8 @@ def test_a_mixed_run_killed_midway_resumes_bit_identical(mixed: dict[str, Any],
     res = subprocess.run([LSF, *MIXED, "--out", str(out), "--resume"], capture_output=True,
                          text=True, env=ENV, timeout=300, check=False)
     assert res.returncode == 0, res.stderr
-    assert "at episode 20/36" in res.stdout
-    assert_same_tables(out, mixed["run"].path)
+    assert "at episode 20/32" in res.stdout
+    assert_same_tables(out, mixed["run"].path, 32)
     assert read_config(out)["schedule"] == read_config(mixed["run"].path)["schedule"]
 
 
