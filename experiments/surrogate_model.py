@@ -66,11 +66,16 @@ def fit_model(path: Path, window: int = 50) -> KinematicModel:
     """The model of the primitives of a run file: per subtask, the rates of its executions in
     the ``subtasks`` table (a maze stage), else of its task's last ``window`` episodes; a
     subtask the run has neither of keeps :data:`DEFAULT_MODEL`'s (named in ``source``)."""
-    from experiments.runfile import open_run  # lazy: h5py only for --from
+    from experiments.curves import unchained
+    from experiments.runfile import open_run, table_in  # lazy: h5py only for --from
 
     with open_run(path) as f:
         subtasks = f["subtasks"][()] if "subtasks" in f else None
-        episodes = f["episodes"][()]
+        episodes = table_in(f, "episodes")
+    if subtasks is not None:  # the maze's executions, not a chained episode's segments
+        subtasks = subtasks[np.isin(subtasks["episode"],
+                                    episodes["episode"][episodes["task"] == b"maze"])]
+    episodes = unchained(episodes)  # episodes from the lying start (docs/maze.md §11)
     actions = []
     used = []
     for name in SUBTASKS:
