@@ -142,8 +142,8 @@ def notice_once() -> str:
 
 
 def worker_env() -> dict[str, str]:
-    """What a worker process or Ray task gets before its numpy loads: one BLAS thread and this
-    process's pinning variables (set by set_up or by the environment)."""
+    """What a worker process or Ray task gets before its numpy loads: this process's thread
+    counts (one, unless the environment said otherwise) and pinning variables."""
     state()
-    passed = (*PINNED, NPY_ENABLE, SWITCH)
-    return {**THREADS, **{k: os.environ[k] for k in passed if k in os.environ}}
+    passed = (*THREADS, *PINNED, NPY_ENABLE, SWITCH)
+    return {k: os.environ[k] for k in passed if k in os.environ}
