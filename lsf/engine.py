@@ -16,7 +16,7 @@ runs after segments of the other primitives introduced so far (:meth:`Fusion.cha
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any, cast
 
 import numpy as np
@@ -37,41 +37,15 @@ from lsf.strategies.freeing import gen_free
 from lsf.strategies.hierarchy import HSpace, gen_hierarchy
 from lsf.strategies.planning import gen_planning, state_bfs
 from lsf.strategies.scratch import gen_scratch
+from lsf.task_state import RECENT, TaskState, planning_task
 from robot.dof import dof_config
 from robot.sim import Simulator
 from tasks.base import Task
 from tasks.schedule import Schedule
 
 
-@dataclass
-class TaskState:
-    """Per task: B_T, the current module, n_T and the H spaces LS-hierarchy made for it."""
-
-    task: Task
-    pool: list[BehaviorModule] = field(default_factory=list)
-    current: BehaviorModule | None = None
-    n_t: int = 0
-    h_spaces: list[HSpace] = field(default_factory=list)
-    #: (duration, displacement, heading change) of its last RECENT episodes, for calibration
-    recent: list[tuple[float, float, float]] = field(default_factory=list)
-
-
-#: how many recent episodes per task the engine keeps for calibrating subtask durations
-RECENT = 100
-#: the random stream of greedy evaluations: default_rng([seed, EVAL_STREAM, episode])
-EVAL_STREAM = 0x6576616C
-
-
 def _text(v: Any) -> str:
     return v.decode() if isinstance(v, bytes) else str(v)
-
-
-def planning_task(task: Task) -> PlanningTask:
-    """``task`` as LS-planning sees it; a task with subtasks must provide its state space."""
-    if not isinstance(task, PlanningTask):
-        raise TypeError(f"task {task.name} has subtasks but no state space for LS-planning "
-                        "(x_space, observe_state, state_bf_layout, subtask_duration)")
-    return task
 
 
 class Fusion:
@@ -92,7 +66,6 @@ class Fusion:
         self._events: list[tuple[str, dict[str, Any]]] = []
         self._state_bfs: dict[str, NGnet] = {}
         self._subtask_index = 0  # the number of the subtask execution within its episode
-        self._evaluating = False
         self._recent_missing = False
 
     # ------------------------------------------------------------------ the protocol
@@ -145,7 +118,7 @@ class Fusion:
         episode, index, return, goal (bool), duration (simulated s), actions (maze-level),
         end ("goal", "time-out", "flipped", "motionless", "diverged"). [] when no task has a
         planning module yet."""
-        return evaluation.evaluate(self, sim, seed, episode, n)
+        return evaluation.evaluate(self.states, sim, seed, episode, n, self.greedy_subtask)
 
     def episode(self, sim: Simulator, rng: np.random.Generator) -> tuple[EpisodeResult, dict]:
         """Lines 1–15 of Algorithm 1 for the task the schedule gives this episode; line 13 is a
@@ -165,7 +138,7 @@ class Fusion:
         if chained:  # line 13, mixed schedule: B after segments of the primitives so far
             res = self.chain(sim, st, b, rng)
         elif isinstance(b.policy, DynaModule):  # line 13: perform the episode with B_next
-            h_space = self._h_space(st, b.u_space)
+            h_space = st.h_space(b.u_space)
             res = b.policy.run_episode(
                 sim, st.task, rng,
                 lambda s, h, r: self.execute_subtask(s, st.task, h_space, h, r),
@@ -339,12 +312,6 @@ class Fusion:
             self._state_bfs[task.name] = state_bfs(*task.state_bf_layout())
         return self._state_bfs[task.name]
 
-    def _h_space(self, st: TaskState, name: str) -> HSpace:
-        for h in st.h_spaces:
-            if h.name == name:
-                return h
-        raise KeyError(name)
-
     def execute_subtask(
         self, sim: Simulator, parent: Task, h_space: HSpace, h: int, rng: np.random.Generator
     ) -> EpisodeResult:
@@ -354,8 +321,6 @@ class Fusion:
         The maze's ``primitives`` mode may turn off the learning (frozen, reselect), the
         re-selection (frozen, fixed), and with both the statistics (frozen)."""
         stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
-        if self._evaluating:  # greedy, nothing learned or counted
-            return self.greedy_subtask(sim, parent, h_space, h, rng, stop)
         fc = self.config.fusion
         sub = self.states[h_space.actions[h]]
         ptask = planning_task(parent)
@@ -413,7 +378,14 @@ class Fusion:
     # ------------------------------------------------------------------ (de)serialise
     def state_dict(self) -> dict[str, np.ndarray]:
         """Every array and counter of the engine (lsf.engine_state)."""
-        return engine_state.save(self)
+        return engine_state.save(self.states, self._counters())
 
     def load_state_dict(self, state: dict[str, np.ndarray]) -> None:
-        engine_state.load(self, state)
+        counters, self._recent_missing = engine_state.load(
+            state, self.states, self.config.learner, self.config.dyna)
+        (self.next_id, self.next_h, self.episode_index,
+         self.selection_event) = (counters[k] for k in engine_state.COUNTERS)
+
+    def _counters(self) -> dict[str, int]:
+        return {"next_id": self.next_id, "next_h": self.next_h,
+                "episode_index": self.episode_index, "selection_event": self.selection_event}

@@ -167,15 +167,3 @@ class PlanningTask(Protocol):
     def goal_reward(self, sim: Simulator) -> float:
         """The task's reward of a finished high-level action."""
         ...
-
-
-if TYPE_CHECKING:  # mypy checks that the implementations speak these protocols
-    from lsf.dyna_module import DynaModule
-    from lsf.engine import Fusion
-    from lsf.module import WfDcobModule
-    from lsf.single_ls import SingleLS
-    from tasks.maze import Maze
-
-    def _conforms(fusion: Fusion, single: SingleLS, wf: WfDcobModule, dyna: DynaModule,
-                  maze: Maze) -> tuple[Agent, Agent, MotorPolicy, PlanningPolicy, PlanningTask]:
-        return fusion, single, wf, dyna, maze

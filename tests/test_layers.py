@@ -60,3 +60,78 @@ def test_the_walk_finds_an_upward_edge(tmp_path: Path, source: str, expected: li
         (tmp_path / layer).mkdir()
     (tmp_path / "tasks" / "bad.py").write_text(source)
     assert edges_against_the_order(tmp_path) == expected
+
+
+# ----------------------------------------------------------------------------- import circles
+def module_name(root: Path, path: Path) -> str:
+    rel = path.relative_to(root).with_suffix("")
+    parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
+    return ".".join(parts)
+
+
+def import_graph(root: Path) -> dict[str, set[str]]:
+    """Module → the modules of the packages it imports (every import, TYPE_CHECKING and
+    function-level ones included; ``from P import m`` counts m when it is a module)."""
+    files = {module_name(root, p): p for layer in LAYERS for p in (root / layer).rglob("*.py")}
+    graph: dict[str, set[str]] = {m: set() for m in files}
+    for mod, path in files.items():
+        package = mod if path.name == "__init__.py" else mod.rpartition(".")[0]
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Import):
+                targets = [a.name for a in node.names]
+            elif isinstance(node, ast.ImportFrom):
+                base = node.module or ""
+                if node.level:
+                    up = package.split(".")[: len(package.split(".")) - node.level + 1]
+                    base = ".".join([*up, *([base] if base else [])])
+                targets = [f"{base}.{a.name}" if f"{base}.{a.name}" in files else base
+                           for a in node.names]
+            else:
+                continue
+            graph[mod] |= {t for t in targets if t in files and t != mod}
+    return graph
+
+
+def circles(graph: dict[str, set[str]]) -> list[list[str]]:
+    """The strongly connected sets of more than one module (Tarjan), each sorted."""
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    out: list[list[str]] = []
+
+    def visit(v: str) -> None:
+        index[v] = low[v] = len(index)
+        stack.append(v)
+        for w in sorted(graph[v]):
+            if w not in index:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], index[w])
+        if low[v] == index[v]:
+            scc = []
+            while True:
+                w = stack.pop()
+                scc.append(w)
+                if w == v:
+                    break
+            if len(scc) > 1:
+                out.append(sorted(scc))
+
+    for v in sorted(graph):
+        if v not in index:
+            visit(v)
+    return sorted(out)
+
+
+def test_no_package_has_an_import_circle() -> None:
+    assert circles(import_graph(ROOT)) == []
+
+
+def test_the_circle_walk_finds_one(tmp_path: Path) -> None:
+    for layer in LAYERS:
+        (tmp_path / layer).mkdir()
+    (tmp_path / "robot" / "a.py").write_text("from robot.b import x\n")
+    (tmp_path / "robot" / "b.py").write_text("def f():\n    from robot import a\n")
+    (tmp_path / "robot" / "c.py").write_text("from . import a\n")
+    assert circles(import_graph(tmp_path)) == [["robot.a", "robot.b"]]
