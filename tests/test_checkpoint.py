@@ -31,7 +31,14 @@ from experiments.config import (
     with_legacy_values,
 )
 from experiments.digest import digests
-from experiments.runfile import TABLES, open_run, read_config, read_poses, read_table
+from experiments.runfile import (
+    TABLES,
+    RecordError,
+    open_run,
+    read_config,
+    read_poses,
+    read_table,
+)
 from experiments.runner import Branch, Interrupted, run
 from robot.kinematics import link_poses
 from robot.model import HUMANOID
@@ -289,12 +296,43 @@ def test_every_field_added_since_format_0_has_a_legacy_value() -> None:
     added = now - FIELDS_V0
     assert added <= set(LEGACY_VALUES), sorted(added - set(LEGACY_VALUES))
     assert not FIELDS_V0 - now, "a format-0 field disappeared: old runs would not resume"
-    old = {k: v for k, v in json.loads(json.dumps(RunConfig().to_dict())).items()}
-    filled = leaf_paths(with_legacy_values(old))
-    for path, value in LEGACY_VALUES.items():
-        if path not in leaf_paths(old):
-            assert filled[path] == json.loads(json.dumps(value))
     assert config_from_dict(json.loads(json.dumps(RunConfig().to_dict()))) == RunConfig()
+
+
+def _strip_to(d: dict[str, Any], keep: frozenset[str], prefix: str = "") -> dict[str, Any]:
+    """``d`` with only the dotted leaf paths in ``keep`` (empty sections dropped)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        path = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            sub = _strip_to(v, keep, path)
+            if sub:
+                out[k] = sub
+        elif path in keep:
+            out[k] = v
+    return out
+
+
+def test_a_format_0_config_takes_every_legacy_value_not_the_default() -> None:
+    """A config with only the fields of format 0 (FIELDS_V0): every field added since is filled
+    with its LEGACY_VALUES entry, the format-0 fields keep the saved values, and the RunConfig
+    built from it has the legacy values where the defaults differ now."""
+    now = json.loads(json.dumps(RunConfig().to_dict()))
+    old = _strip_to(now, FIELDS_V0)
+    assert set(leaf_paths(old)) == FIELDS_V0 & set(leaf_paths(now))
+    old["seed"], old["learner"]["gamma"] = 7, 0.5  # saved values, not defaults
+    missing = set(LEGACY_VALUES) - set(leaf_paths(old))
+    assert missing == set(LEGACY_VALUES)  # every legacy path is one to fill
+    filled = leaf_paths(with_legacy_values(old))
+    for path in sorted(missing):
+        assert filled[path] == json.loads(json.dumps(LEGACY_VALUES[path])), path
+    assert filled["seed"] == 7 and filled["learner.gamma"] == 0.5
+    got = leaf_paths(json.loads(json.dumps(config_from_dict(old).to_dict())))
+    differ = [p for p in sorted(missing) if leaf_paths(now)[p] != filled[p]]
+    assert differ  # some defaults have moved on since format 0: those must not be taken
+    for path in differ:
+        assert got[path] == filled[path] != leaf_paths(now)[path], path
+    assert got["seed"] == 7 and got["learner.gamma"] == 0.5
 
 
 def test_resume_keeps_the_runs_own_values(tmp_path: Path) -> None:
@@ -382,10 +420,13 @@ def test_sigterm_checkpoints_and_exits_143(ref: Path, tmp_path: Path) -> None:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         time.sleep(0.3)
+        assert proc.poll() is None, proc.communicate()
         try:
             if len(read_table(out)) >= 3:
                 break
-        except Exception:  # noqa: BLE001  (not written yet)
+        except RecordError:  # not there yet, or caught mid-flush (open_run's one line)
+            continue
+        except (OSError, KeyError):  # a table read while the writer replaces the file
             continue
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)

@@ -214,8 +214,18 @@ def test_terminated_when_the_return_falls_below_minus_40() -> None:
 
 
 def test_done_when_one_liner_runs_in_the_venv() -> None:
+    """A fresh interpreter of the venv: `import lsf.envs` registers the id, `gym.make` gives the
+    crawl on 5 DoF, and its first step's reward is the one lsf's own task and simulator give
+    for that PD target (lsf's code in this process, the lying start: no fall penalty yet)."""
     code = ("import gymnasium as gym, lsf.envs; e = gym.make('lsf/HumanoidCrawl-v0', dof=5); "
-            "e.reset(seed=0); print(e.step(e.action_space.sample())[1])")
+            "e.reset(seed=0); e.action_space.seed(4); u = e.action_space.sample(); "
+            "print(e.unwrapped.task_name, e.unwrapped.dof.d, e.unwrapped.sim.config.step_function);"
+            " print(repr(e.step(u)[1])); print(u.tobytes().hex())")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          cwd=ROOT, timeout=120, check=True)
-    float(out.stdout.strip())
+    names, reward, u_hex = out.stdout.split("\n")[:3]
+    assert names.split() == ["crawl", "5", "step"]  # the ids' defaults: 5 DoF asked, dWorldStep
+    u = np.frombuffer(bytes.fromhex(u_hex), dtype=np.float32)
+    config = TaskConfig(fall_penalty=0.0, head_penalty=0.0)
+    want, _, _ = _lsf_returns("crawl", 5, u[None, :], "step", config)
+    assert float(reward) == want[0] and want[0] != 0.0

@@ -345,7 +345,7 @@ def test_gamma_per_decision_by_default_and_per_second_as_an_option() -> None:
     assert learner.discount(3.7) == learner.discount() == 0.9
     timed = PengQLambda(LinearDiscreteAVF(2, 2), QLambdaConfig(gamma_per_second=True, gamma_t0=2))
     assert timed.discount(3.0) == pytest.approx(0.9**1.5)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="gamma_per_second needs the action duration"):
         timed.discount(None)
 
 

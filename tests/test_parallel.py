@@ -196,16 +196,17 @@ def test_cli_on_finished_runs_plots_and_counts(
     res = CliRunner().invoke(cli, ["reproduce", "--seeds", "0-1", "--preset", "smoke", "--out",
                                    str(paths[0].parent), "--figures", str(figures)])
     assert res.exit_code == 0, res.output
-    greedy = 0  # the maze success, from the rows: the goal in >= half of the final 10
+    greedy = k = 0  # from the rows: the maze success, and the old measure
     for p in paths:
-        evals = read_table(p, "evaluations")
+        eps, evals = read_table(p), read_table(p, "evaluations")
         final = evals[evals["episode"] == evals["episode"].max()]
         assert len(final) == 10
         greedy += 2 * int(final["goal"].sum()) >= len(final)
+        maze = eps["return"][eps["task"] == b"maze"]
+        k += bool(np.any(maze[-50:] >= read_config(p)["maze"]["goal_reward"]))
     assert re.search(rf"^maze success \(the goal in at least half of the final greedy "
                      rf"evaluations, each run by its own rule\): {greedy}/2$", res.output,
                      re.M), res.output
-    k = success_count(paths, echo=None)  # the old measure, labelled
     assert re.search(rf"^goal touched in the last 50 learning episodes \(with exploration\): "
                      rf"{k}/2$", res.output, re.M), res.output
     assert (figures / "fig4.png").exists() and (figures / "fig6.pdf").exists()

@@ -171,11 +171,11 @@ def test_state_dict_round_trip(tmp_path: Path) -> None:
 
 def test_update_rejects_bad_input() -> None:
     s = RewardStats.zero()
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="R=nan must be finite"):
         s.update(float("nan"), ALPHA_R)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"alpha_r=0.0 must be in \(0, 1\]"):
         s.update(1.0, 0.0)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match=r"alpha_r=1.5 must be in \(0, 1\]"):
         s.update(1.0, 1.5)
     assert s == RewardStats.zero()
 
@@ -186,7 +186,7 @@ def test_episode_R() -> None:
     assert episode_R(0.0, 0.0) == 0.0
     assert episode_R(5.0, 0.0) == 0.0
     assert isinstance(episode_R(3, 2), float)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="episode duration T=-1.0 must be non-negative"):
         episode_R(1.0, -1.0)
 
 
@@ -218,7 +218,7 @@ def test_tau_lsd_hand_values() -> None:
     assert tau_lsd(0, 20.0, 0.004) == 20.0
     assert tau_lsd(100, 20.0, 0.004) == pytest.approx(13.406400920712787, rel=TOL)
     assert tau_lsd(1000, 20.0, 0.004) == pytest.approx(0.36631277777468357, rel=TOL)
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="episode counter n_t=-1 must be non-negative"):
         tau_lsd(-1, 20.0, 0.004)
 
 
@@ -292,10 +292,13 @@ def test_equal_ucbs_uniform() -> None:
 
 def test_selection_rejects_bad_ucbs() -> None:
     rng = np.random.default_rng(0)
-    for bad in ([], [1.0, float("nan")], [float("inf"), 0.0], [[1.0, 2.0]]):
-        with pytest.raises(ValueError):
+    for bad, why in (([], r"non-empty 1-D sequence, got shape \(0,\)"),
+                     ([1.0, float("nan")], r"ucbs must be finite, got \[ 1\. nan\]"),
+                     ([float("inf"), 0.0], r"ucbs must be finite, got \[inf  0\.\]"),
+                     ([[1.0, 2.0]], r"non-empty 1-D sequence, got shape \(1, 2\)")):
+        with pytest.raises(ValueError, match=why):
             ucb_boltzmann_probabilities(bad, 1.0)
-        with pytest.raises(ValueError):
+        with pytest.raises(ValueError, match=why):
             select(bad, 1.0, rng)
 
 
@@ -315,7 +318,7 @@ def test_lowest_ucb_except_ties_lowest_index() -> None:
 
 
 def test_lowest_ucb_except_errors() -> None:
-    with pytest.raises(ValueError):
+    with pytest.raises(ValueError, match="no module to remove: only B_next remains"):
         lowest_ucb_except([1.0], keep_index=0)
     with pytest.raises(IndexError):
         lowest_ucb_except([1.0, 2.0], keep_index=2)

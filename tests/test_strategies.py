@@ -296,14 +296,12 @@ def test_freed_module_has_the_source_features_wire_values_and_policy(
 def test_freed_module_q_at_mapped_wire_actions_equals_the_source(
     sources: dict[int, WfDcobModule], freed: dict, s: int, t: int,
 ) -> None:
-    """Q'(D_X x, (g_i, D_U q_trg,i)) = Q(x, U_i) for every wire i (relative difference < 1e-6).
-
-    Fails where D_U is not an isometry (3→5: singular values √2, √2, 1; 7→16: all √2; 4→16:
-    √3, √3, √2, √2): wire-fitting's distances ||a − U_i||² (lsf/learners/wirefitting.py,
-    ``interpolate``) are measured in each configuration's own command coordinates, so they
-    change under D_U although the wire values do not. Only the isometric directions 5→6, 5→7
-    and 6→7 keep Q. A distance invariant under freeing, e.g. measured on the joints
-    ||C_U (q − q_i)|| (C_dst D_U = C_src for every direction), would keep it everywhere."""
+    """Q'(D_X x, (g_i, D_U q_trg,i)) = Q(x, U_i) for every wire i (relative difference < 1e-6),
+    in every direction, those where D_U is not an isometry included (3→5: singular values √2,
+    √2, 1; 7→16: all √2; 4→16: √3, √3, √2, √2): free() carries the wire-fitting action metric
+    over (lsf/strategies/freeing.py, ``freed_metric``: ||D_U Δ||_M' = ||Δ||_M), so the distances
+    ||a − U_i||_M of wire-fitting's interpolator (lsf/learners/wirefitting.py, ``interpolate``)
+    and hence Q are the source's."""
     src, dst = sources[s], freed[(s, t)]
     d_u, d_x = freeing(s, t)
     rng = np.random.default_rng(s * 100 + t + 1)
@@ -343,12 +341,11 @@ def test_freed_wires_map_targets_keep_intervals_and_values(
 def test_freed_module_satisfies_its_own_constraints(
     sources: dict[int, WfDcobModule], freed: dict, s: int, t: int,
 ) -> None:
-    """The freed wires are feasible: g_i in I_R[j] and ||q_trg,i − C_p μ'_k|| ≤ d'_k.
-    Otherwise the first Q(λ) update's ``constrain()`` moves the transferred targets.
-
-    Fails for 3→5 and 4→16: D_U stretches the target offsets q_trg,i − C_p μ_k non-uniformly
-    (by up to √2, √3) while free() (lsf/strategies/freeing.py) sets the radii to the d'_k
-    recomputed from the freed BFs, which grow less along some directions."""
+    """The freed wires are feasible: g_i in I_R[j] and ||q_trg,i − C_p μ'_k|| ≤ d'_k, so the
+    first Q(λ) update's ``constrain()`` leaves the transferred targets where they are. D_U
+    stretches the target offsets q_trg,i − C_p μ_k (by up to √2, √3 for 3→5 and 4→16) more than
+    the d'_k recomputed from the freed BFs grow: free() (lsf/strategies/freeing.py) takes as
+    radii the larger of d'_k and ||D_U||₂ times the source's radii."""
     dst = freed[(s, t)]
     wf = dst.wf
     assert np.all((wf.g_range[:, 0] <= wf.U[:, 0]) & (wf.U[:, 0] <= wf.g_range[:, 1]))

@@ -57,16 +57,16 @@ def test_the_surrogate_starts_where_the_maze_starts() -> None:
 
 def test_planning_is_the_only_difference_and_runs_repeat() -> None:
     """With θ starting at 0 and no reward before the goal, Dyna-MG and plain Q(λ) take the same
-    actions until the first goal: the same module, only planning differs."""
+    actions until the first goal: the same module, only planning differs. Seed 3 reaches the
+    goal in its 6th episode with both; after it, planning makes them part."""
     config = dataclasses.replace(CONFIG, dyna=dataclasses.replace(CONFIG.dyna, theta_init=0.0))
-    settings = S.SurrogateSettings(episodes=3, eval_every=3, n_eval=1)
-    d = S.run_seed(config, S.DEFAULT_MODEL, "dyna", 5, settings)
-    q = S.run_seed(config, S.DEFAULT_MODEL, "qlambda", 5, settings)
-    if d["first_goal"] is None:
-        assert q["first_goal"] is None
-    assert d["first_goal"] == q["first_goal"]
-    assert S.run_seed(config, S.DEFAULT_MODEL, "dyna", 5, settings) == d
-    assert d["evaluations"][0]["episode"] == 3
+    settings = S.SurrogateSettings(episodes=8, eval_every=4, n_eval=1)
+    d = S.run_seed(config, S.DEFAULT_MODEL, "dyna", 3, settings)
+    q = S.run_seed(config, S.DEFAULT_MODEL, "qlambda", 3, settings)
+    assert d["first_goal"] == q["first_goal"] == 6
+    assert d["goal_rate"] != q["goal_rate"]  # planning on the goal's reward changes the rest
+    assert S.run_seed(config, S.DEFAULT_MODEL, "dyna", 3, settings) == d
+    assert [e["episode"] for e in d["evaluations"]] == [4, 8]
 
 
 def test_calibration_of_the_default_model_is_the_real_one() -> None:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 import pytest
@@ -56,19 +57,49 @@ def test_an_actions_references_are_the_reference_at_each_control_step_bit_for_bi
     assert same.tobytes() == np.asarray(q0)[None, :].tobytes()
 
 
-def test_the_stacked_pd_targets_are_c_u_times_each_reference_bit_for_bit() -> None:
-    """lsf.executor's one stacked product gives C_U @ q_ref row by row, zero signs included."""
+def _record_targets(sim: Simulator) -> list[np.ndarray]:
+    """The PD targets of every action ``sim.step_controls`` runs from now on, in order (the
+    real call goes on: the robot moves as without the record)."""
+    sent: list[np.ndarray] = []
+    real = sim.step_controls
+
+    def record(targets: np.ndarray, *rest: Any) -> None:
+        sent.append(np.array(targets, copy=True))
+        real(targets, *rest)
+
+    sim.step_controls = record  # type: ignore[method-assign]
+    return sent
+
+
+def test_the_executors_pd_targets_are_c_u_times_each_reference_bit_for_bit() -> None:
+    """lsf.executor.execute sends, at control step k of an action, C_U @ reference(q0, q_trg, T,
+    k dt), computed here row by row (one gemv per row), zero signs included: real actions of
+    every DoF configuration on the real robot, some joints not moving and some targets 0.0 or
+    -0.0. The targets are read where the executor hands them to the simulator."""
     from robot.dof import DOF_CONFIGS
 
     rng = np.random.default_rng(6)
+    task = make_task("crawl")
     for d in DOF_CONFIGS:
-        c_u = dof_config(d).C_U
-        refs = rng.uniform(-3, 3, (400, d))
-        refs[rng.random(refs.shape) < 0.2] = 0.0
-        refs[rng.random(refs.shape) < 0.2] = -0.0
-        refs[::3] = -np.abs(refs[::3])
-        stacked = np.matmul(c_u, refs[:, :, None])[:, :, 0]
-        assert stacked.tobytes() == np.array([c_u @ r for r in refs]).tobytes()
+        dof = dof_config(d)
+        sim = Simulator()
+        task.start(sim)
+        sent = _record_targets(sim)
+        for _ in range(3):
+            q0 = dof.from_full(sim.full_state())[dof.cp]
+            q_trg = q0 + rng.uniform(-0.5, 0.5, d)
+            q_trg[rng.random(d) < 0.3] = 0.0
+            q_trg[rng.random(d) < 0.2] = -0.0
+            still = rng.random(d) < 0.3
+            q_trg[still] = q0[still]  # joints that do not move: q_ref = q_trg exactly
+            g = rng.uniform(0.05, 0.15)
+            res = execute(sim, dof, task, g, q_trg, q0)
+            t_total = action_duration(g, q_trg, q0)
+            want = np.array([dof.C_U @ reference(q0, q_trg, t_total, k * HUMANOID.control_step)
+                             for k in range(res.steps)])
+            assert sent[-1].shape == (res.steps, 17)
+            assert sent[-1].tobytes() == want.tobytes(), d
+        assert len(sent) == 3
 
 
 def test_control_steps_ceil_unabbreviated_and_cut_by_abbreviation() -> None:
