@@ -1,8 +1,13 @@
-"""`lsf` that SIGKILLs itself in the middle of its N-th checkpoint write (1-based, the initial one
-at episode 0 included), after part of the ``.tmp`` file is written and flushed: how the tests kill
-a run exactly while it writes a checkpoint, without a hook in the product.
+"""`lsf` that SIGKILLs itself in its N-th checkpoint write (1-based, the initial one at episode 0
+included): how the tests kill a run exactly while it writes a checkpoint, without a hook in the
+product.
 
-Usage: python tests/lsf_killed_in_checkpoint.py N run crawl ...
+- ``N``: in the middle of the write, after part of the ``.tmp`` file is written and flushed;
+- ``Nr``: between the two renames of the N-th write (experiments.checkpoint.save): the complete
+  ``.tmp`` is written and the newest checkpoint has become the previous generation, but the
+  ``.tmp`` is not yet the newest (N >= 2: the first write has no newest one to move).
+
+Usage: python tests/lsf_killed_in_checkpoint.py N|Nr run crawl ...
 """
 
 from __future__ import annotations
@@ -11,6 +16,7 @@ import os
 import signal
 import sys
 from pathlib import Path
+from types import ModuleType
 from typing import Any
 
 import h5py
@@ -19,16 +25,37 @@ import numpy as np
 from experiments import checkpoint
 
 
+class _OsBetweenTheRenames(ModuleType):
+    """``os`` as experiments.checkpoint sees it: ``replace(F.ckpt, F.ckpt.1)`` during the armed
+    write renames, then SIGKILLs the process; everything else is the real ``os``."""
+
+    armed = False
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(os, name)
+
+    def replace(self, src: Any, dst: Any) -> None:
+        os.replace(src, dst)
+        src, dst = Path(src), Path(dst)
+        if self.armed and src.name.endswith(".ckpt") and dst.name == src.name + \
+                checkpoint.GENERATION_SUFFIX:
+            os.kill(os.getpid(), signal.SIGKILL)
+
+
 def main() -> None:
-    nth = int(sys.argv[1])
+    arg = sys.argv[1]
+    between_renames = arg.endswith("r")
+    nth = int(arg.rstrip("r"))
     write = checkpoint._write
     calls = 0
+    fake_os = _OsBetweenTheRenames("os")
 
     def killed(tmp: Path, episodes_done: int, arrays: Any, *rest: Any) -> None:
         nonlocal calls
         calls += 1
-        if calls != nth:
+        if calls != nth or between_renames:
             write(tmp, episodes_done, arrays, *rest)
+            fake_os.armed = calls == nth
             return
         with h5py.File(tmp, "w") as f:  # a checkpoint cut off half-way
             f.attrs["format"] = checkpoint.FORMAT
@@ -42,6 +69,7 @@ def main() -> None:
             os.kill(os.getpid(), signal.SIGKILL)
 
     checkpoint._write = killed  # type: ignore[assignment]
+    checkpoint.os = fake_os  # type: ignore[assignment]
     sys.argv = ["lsf", *sys.argv[2:]]
     from lsf_cli.main import main as lsf_main
 

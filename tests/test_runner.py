@@ -53,8 +53,9 @@ KILLED_IN_CHECKPOINT = str(Path(__file__).with_name("lsf_killed_in_checkpoint.py
 
 
 def lsf(*args: object, env: dict[str, str] | None = None, timeout: float = 180,
-        kill_in_checkpoint: int = 0) -> subprocess.CompletedProcess[str]:
-    """`lsf ARGS`; ``kill_in_checkpoint=N``: SIGKILLed in the middle of its N-th checkpoint."""
+        kill_in_checkpoint: int | str = 0) -> subprocess.CompletedProcess[str]:
+    """`lsf ARGS`; ``kill_in_checkpoint=N``: SIGKILLed in the middle of its N-th checkpoint;
+    ``"Nr"``: between the two renames of the N-th (tests/lsf_killed_in_checkpoint.py)."""
     cmd = [sys.executable, KILLED_IN_CHECKPOINT, str(kill_in_checkpoint)] \
         if kill_in_checkpoint else [LSF]
     return subprocess.run([*cmd, *map(str, args)], capture_output=True, text=True,
@@ -258,6 +259,52 @@ def test_sigkill_while_writing_a_checkpoint(reference: tuple[Path, float], tmp_p
         assert "resuming" in res.stdout and "at episode 2/8" in res.stdout
     assert not checkpoint.tmp_path(out).exists()
     assert_same_run(out, ref)
+
+
+def test_sigkill_between_the_two_renames_of_a_checkpoint_write(reference: tuple[Path, float],
+                                                               tmp_path: Path) -> None:
+    """Killed in the 3rd write (episode 4) after ``os.replace(F.ckpt, F.ckpt.1)`` and before
+    ``os.replace(F.ckpt.tmp, F.ckpt)``: no newest checkpoint, the previous generation (episode
+    2) and a complete .tmp (never read) are left; resume continues from the generation and ends
+    as the uninterrupted run, bit for bit; the generation damaged as well is one line, exit 2."""
+    ref, _ = reference
+    out = tmp_path / "r.h5"
+    res = lsf(*SMOKE, "--out", out, kill_in_checkpoint="3r")
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    assert not checkpoint.checkpoint_path(out).exists()
+    assert checkpoint.previous_path(out).exists() and checkpoint.tmp_path(out).exists()
+    assert checkpoint._read_file(checkpoint.tmp_path(out)).episodes_done == 4  # complete
+    assert checkpoint.read(out).episodes_done == 2
+    damaged = tmp_path / "d.h5"
+    for p in (out, checkpoint.previous_path(out), checkpoint.tmp_path(out)):
+        shutil.copyfile(p, damaged.with_name(damaged.name + p.name[len(out.name):]))
+    res = lsf(*SMOKE, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert "at episode 2/8" in res.stdout
+    assert not checkpoint.tmp_path(out).exists()
+    assert_same_run(out, ref)
+    with h5py.File(checkpoint.previous_path(damaged), "r+") as f:
+        f.attrs["episodes_done"] = 3  # one changed number: its digest no longer matches
+    before = damaged.read_bytes()
+    one_line_error(lsf(*SMOKE, "--out", damaged, "--resume"), "d.h5.ckpt.1",
+                   "damaged checkpoint", "--force")
+    assert damaged.read_bytes() == before
+
+
+def test_both_generations_damaged_is_one_line_and_exit_2(reference: tuple[Path, float],
+                                                         tmp_path: Path) -> None:
+    ref, _ = reference
+    out = tmp_path / "b.h5"
+    shutil.copyfile(ref, out)
+    for p in (checkpoint.checkpoint_path, checkpoint.previous_path):
+        shutil.copyfile(p(ref), p(out))
+        with h5py.File(p(out), "r+") as f:
+            f.attrs["episodes_done"] = int(f.attrs["episodes_done"]) - 1
+    before = {p: p.read_bytes() for p in (out, *checkpoint.generations(out))}
+    line = one_line_error(lsf(*SMOKE, "--out", out, "--resume"), "b.h5.ckpt:",
+                          "damaged checkpoint", "the previous generation too", "--force")
+    assert "checksum mismatch" in line
+    assert {p: p.read_bytes() for p in before} == before
 
 
 @pytest.mark.parametrize("damage", ["truncate", "delete", "garble"])
