@@ -7,7 +7,8 @@ product.
   ``.tmp`` is written and the newest checkpoint has become the previous generation, but the
   ``.tmp`` is not yet the newest (N >= 2: the first write has no newest one to move).
 
-Usage: python tests/lsf_killed_in_checkpoint.py N|Nr run crawl ...
+Usage: python tests/lsf_killed_in_checkpoint.py N|Nr run crawl ...; or, in a script that runs
+experiments.runner.run itself, ``arm("N")`` first.
 """
 
 from __future__ import annotations
@@ -42,8 +43,9 @@ class _OsBetweenTheRenames(ModuleType):
             os.kill(os.getpid(), signal.SIGKILL)
 
 
-def main() -> None:
-    arg = sys.argv[1]
+def arm(arg: str) -> None:
+    """Make this process SIGKILL itself in its checkpoint write ``arg`` (``N`` or ``Nr``, as
+    the module docstring says)."""
     between_renames = arg.endswith("r")
     nth = int(arg.rstrip("r"))
     write = checkpoint._write
@@ -70,6 +72,10 @@ def main() -> None:
 
     checkpoint._write = killed  # type: ignore[assignment]
     checkpoint.os = fake_os  # type: ignore[assignment]
+
+
+def main() -> None:
+    arm(sys.argv[1])
     sys.argv = ["lsf", *sys.argv[2:]]
     from lsf_cli.main import main as lsf_main
 

@@ -261,6 +261,46 @@ def test_sigkill_while_writing_a_checkpoint(reference: tuple[Path, float], tmp_p
     assert_same_run(out, ref)
 
 
+#: SMOKE on QuickStep, as the paper-sized runs go (README: the short runs)
+QUICK = [*SMOKE, "--step-function", "quick"]
+
+
+@pytest.fixture(scope="module")
+def quick_reference(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """An uninterrupted QuickStep smoke crawl run."""
+    path = tmp_path_factory.mktemp("quick") / "ref.h5"
+    res = lsf(*QUICK, "--out", path)
+    assert res.returncode == 0, res.stderr
+    return path
+
+
+def test_a_quickstep_run_killed_twice_resumes_bit_for_bit(quick_reference: Path,
+                                                          tmp_path: Path) -> None:
+    """SIGKILLed in the middle of its checkpoint at episode 4 (resumes at 2), then between the
+    renames of the one at 6 (resumes at 4), then resumed to the end: every table, the poses of
+    episode 5 and the state it ends with (every module array, the RNG) as the uninterrupted
+    QuickStep run's, bit for bit."""
+    out = tmp_path / "q.h5"
+    res = lsf(*QUICK, "--out", out, kill_in_checkpoint=3)
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    assert checkpoint.read(out).episodes_done == 2
+    res = lsf(*QUICK, "--out", out, "--resume", kill_in_checkpoint="2r")  # writes at 4, 6
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    assert "at episode 2/8" in res.stdout and checkpoint.read(out).episodes_done == 4
+    res = lsf(*QUICK, "--out", out, "--resume")
+    assert res.returncode == 0, res.stderr
+    assert "at episode 4/8" in res.stdout
+    assert read_config(out)["physics"]["step_function"] == "quick"
+    with open_run(out) as f:
+        assert sorted(f["poses"]) == ["ep5"]
+    assert_same_run(out, quick_reference)
+    a, b = checkpoint.read(out), checkpoint.read(quick_reference)
+    assert a.episodes_done == b.episodes_done == 8 and sorted(a.arrays) == sorted(b.arrays)
+    for key, value in b.arrays.items():
+        assert a.arrays[key].tobytes() == value.tobytes(), key
+    assert a.meta["rng"] == b.meta["rng"]
+
+
 def test_sigkill_between_the_two_renames_of_a_checkpoint_write(reference: tuple[Path, float],
                                                                tmp_path: Path) -> None:
     """Killed in the 3rd write (episode 4) after ``os.replace(F.ckpt, F.ckpt.1)`` and before
