@@ -232,7 +232,24 @@ def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Pa
     assert provenance["source"] == str(ref) and provenance["from_episode"] == 32
     assert provenance["seed"] == 5 and provenance["source_seed"] == 0
     assert read_config(a)["seed"] == 5
-    assert (read_table(a, "modules")[:1] == read_table(ref, "modules")[:1]).all()
+    # every module made in the first 32 episodes, as the source made it
+    mine, theirs = read_table(a, "modules"), read_table(ref, "modules")
+    before = theirs[theirs["created"] < 32]
+    assert len(before) >= 8 and len(set(before["task"])) == 3  # crawl's and the turns'
+    copied = mine[mine["created"] < 32]
+    assert len(copied) == len(before)
+    for col in before.dtype.names:
+        if col != "removed":
+            assert np.array_equal(copied[col], before[col]), col
+    gone = (before["removed"] >= 0) & (before["removed"] < 32)
+    assert np.array_equal(copied["removed"][gone], before["removed"][gone])
+    assert np.all((copied["removed"][~gone] < 0) | (copied["removed"][~gone] >= 32))
+    # the poses: the same in both branches, bit for bit, and the branch's own
+    with open_run(a) as f, open_run(b) as g, open_run(ref) as h:
+        assert sorted(f["poses"]) == sorted(g["poses"]) == sorted(h["poses"]) == ["ep35"]
+        assert np.array_equal(f["poses/ep35"][...], g["poses/ep35"][...])
+        assert dict(f["poses/ep35"].attrs) == dict(g["poses/ep35"].attrs)
+        assert not np.array_equal(f["poses/ep35"][...], h["poses/ep35"][...])
 
 
 #: A process that arms tests/lsf_killed_in_checkpoint.py, then runs a config (JSON) in
