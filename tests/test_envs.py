@@ -136,6 +136,48 @@ def test_same_return_as_lsfs_task_and_simulator(env_id: str, dof: int) -> None:
     assert abs(sum(rewards)) > 1e-3  # the robot moved
 
 
+@pytest.mark.parametrize(("task_name", "dof"), [("crawl", 3), ("turn-left", 4),
+                                              ("turn-right", 16)])
+def test_dcob_actions_through_lsfs_executor_and_through_the_env(task_name: str,
+                                                                dof: int) -> None:
+    """Under the default dWorldStep: real DCOB actions (g, q_trg), some abbreviated, run by
+    lsf.executor.execute on lsf's task and simulator, and the same actions as the env's steps
+    (each control step's reference, lsf.executor.references, as the action). Every action lasts
+    as many steps and ends in the same state, bit for bit; its reward sum is the executor's but
+    for the rounding of the sum: the executor adds the action's physics-step rewards in one
+    sum, the env in one sum per 5 ms step (fall penalties aside: their rules differ by design,
+    module docstring)."""
+    from lsf.executor import action_duration, execute, references
+
+    config = TaskConfig(fall_penalty=0.0, head_penalty=0.0)
+    c = dof_config(dof)
+    sim = Simulator()  # SimConfig's default: dWorldStep
+    task = make_task(task_name, config)
+    task.start(sim)
+    env = HumanoidTaskEnv(task_name, dof=dof, task_config=config)
+    assert env.sim.config.step_function == sim.config.step_function == "step"
+    env.reset(seed=0)
+    rng = np.random.default_rng(dof)
+    low, high = env.action_space.low.astype(float), env.action_space.high.astype(float)
+    for k in range(4):
+        q0 = c.from_full(sim.full_state())[c.cp]
+        q_trg, g = rng.uniform(low, high), rng.uniform(0.1, 0.3)
+        d_n = 0.5 * float(np.linalg.norm(q_trg - q0)) if k % 2 else None
+        res = execute(sim, c, task, g, q_trg, q0, d_n=d_n)
+        state = c.from_full(sim.full_state())
+        rows = references(q0, q_trg, action_duration(g, q_trg, q0), res.steps,
+                          sim.model.control_step)
+        rewards = []
+        for u in rows:
+            obs, _, terminated, truncated, info = env.step(u)
+            rewards.append(info["task_reward"])
+            assert not (terminated or truncated)
+        assert obs.tobytes() == state.tobytes(), k  # the same end state, bit for bit
+        assert env.sim.physics_steps == sim.physics_steps
+        assert sum(rewards) == pytest.approx(res.reward, rel=1e-12, abs=1e-13), k
+    assert abs(task.sum_r) > 1e-3  # the robot moved
+
+
 def test_fall_penalty_once_per_contact_onset() -> None:
     """With 5 ms steps the lsf rule (once per action) would charge every step of contact; the
     env charges a link's penalty in the step its filtered contact starts, and at no other."""
