@@ -253,8 +253,8 @@ def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Pa
 
 
 #: A process that arms tests/lsf_killed_in_checkpoint.py, then runs a config (JSON) in
-#: experiments.runner.run: branched from a run's snapshot, or resumed.
-KILLED_RUN = """
+#: experiments.runner.run, branched from a run's snapshot, a checkpoint after every episode.
+KILLED_BRANCH = """
 import json, sys
 from pathlib import Path
 sys.path.insert(0, {tests!r})
@@ -264,7 +264,7 @@ from experiments.config import config_from_dict
 from experiments.runner import Branch, run
 config = config_from_dict(json.loads(sys.argv[2]))
 run(config, Path(sys.argv[3]), branch=Branch(Path(sys.argv[4]), int(sys.argv[5])),
-    checkpoint_every=2, command="pytest")
+    checkpoint_every=1, command="pytest")
 """
 
 
@@ -272,38 +272,36 @@ def test_a_run_killed_inside_its_maze_stage_resumes_bit_for_bit(ref: Path,
                                                                  tmp_path: Path) -> None:
     """The maze stage of the smoke preset learns nothing a lost state would change (θ starts
     at 0 and no goal is reached: Q(λ) stays 0), so it is branched at the maze's start (32) with
-    θ starting at 10, as the paper's maze does (experiments.config.MAZE_DYNA): the planning
-    module then learns at every step. SIGKILLed in the checkpoint at 36, the branch resumes
-    from the one at 34, inside the maze stage, and ends as the uninterrupted branch: every
-    table and the last maze episode's poses, bit for bit."""
-    from lsf.learners.dyna import DynaConfig
-
-    smoke = preset("smoke", task="maze", seed=5)
+    θ starting at 10, as the paper's maze does (experiments.config.MAZE_DYNA), and 2 maze
+    episodes: the planning module then learns. SIGKILLed in its checkpoint at 34, the branch
+    resumes from the one at 33, inside the maze stage, and ends as the uninterrupted branch:
+    every table, the last maze episode's poses and every module array, bit for bit."""
+    smoke = preset("smoke", task="maze", seed=5, episodes=34)
+    assert smoke.stages[-1] == ("maze", 2)
     config = dataclasses.replace(smoke, dyna=dataclasses.replace(smoke.dyna, theta_init=10.0))
-    want = run(config, tmp_path / "want.h5", branch=Branch(ref, 32), checkpoint_every=2,
+    want = run(config, tmp_path / "want.h5", branch=Branch(ref, 32), checkpoint_every=34,
                command="pytest")
     out = tmp_path / "k.h5"
-    script = KILLED_RUN.format(tests=str(Path(__file__).parent))
+    script = KILLED_BRANCH.format(tests=str(Path(__file__).parent))
     res = subprocess.run([sys.executable, "-c", script, "3", json.dumps(config.to_dict()),
                           str(out), str(ref), "32"], capture_output=True, text=True, env=ENV,
-                         timeout=300, check=False)
+                         timeout=300, check=False)  # writes at 32, 33, then 34: killed
     assert res.returncode == -signal.SIGKILL, res.stderr
     ckpt = checkpoint.read(out)
-    assert ckpt.episodes_done == 34 and len(read_table(out)) == 36
-    assert list(ckpt.tables["episodes"]["task"][32:]) == [b"maze", b"maze"]
+    assert ckpt.episodes_done == 33 and len(read_table(out)) == 34
+    assert ckpt.tables["episodes"]["task"][32] == b"maze"
     planning = [k for k in ckpt.arrays if k.endswith("dyna/qlambda/approx/theta")]
     assert planning and not np.all(ckpt.arrays[planning[0]] == 10.0)  # it has learned
-    assert isinstance(config.dyna, DynaConfig)
     notes: list[str] = []
-    run(config, out, resume=True, checkpoint_every=2, notify=notes.append, command="pytest")
-    assert any("at episode 34/36" in n for n in notes), notes
+    run(config, out, resume=True, checkpoint_every=1, notify=notes.append, command="pytest")
+    assert any("at episode 33/34" in n for n in notes), notes
     assert_same_run(out, want)
     with open_run(out) as f, open_run(want) as g:
-        assert sorted(f["poses"]) == sorted(g["poses"]) == ["ep35"]
-        assert np.array_equal(f["poses/ep35"][...], g["poses/ep35"][...])
+        assert sorted(f["poses"]) == sorted(g["poses"]) == ["ep33"]
+        assert np.array_equal(f["poses/ep33"][...], g["poses/ep33"][...])
     # and the state it ends with (every module's arrays, the Dyna models included, and the RNG)
     a, b = checkpoint.read(out), checkpoint.read(want)
-    assert a.episodes_done == b.episodes_done == 36 and sorted(a.arrays) == sorted(b.arrays)
+    assert a.episodes_done == b.episodes_done == 34 and sorted(a.arrays) == sorted(b.arrays)
     for key, value in b.arrays.items():
         assert a.arrays[key].tobytes() == value.tobytes(), key
     assert a.meta["rng"] == b.meta["rng"]
