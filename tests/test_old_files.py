@@ -58,9 +58,6 @@ def test_an_old_checkpoint_resumes_to_the_old_codes_own_continuation(fmt: int,
     res = CliRunner().invoke(cli, [*ARGS, "--episodes", "8", "--resume", "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert "at episode 4/8" in res.output
-    assert "tasks.turn_abbreviation_scale 1.0 (now 0.5)" in res.output
-    assert ("format 0" in res.output and "could not be verified" in res.output) == (fmt == 0)
-    assert read_config(out)["tasks"]["turn_abbreviation_scale"] == 1.0
     got, got_poses, _ = raw(out)
     want, want_poses, _ = raw(DATA / f"f{fmt}-turn-left-cont.h5")
     assert len(want["episodes"]) == 8
@@ -74,6 +71,9 @@ def test_an_old_checkpoint_resumes_to_the_old_codes_own_continuation(fmt: int,
     assert sorted(got_poses) == sorted(want_poses) == ["ep1"]
     assert want_poses["ep1"].shape[1:] == (18, 7)  # every link's pose
     assert got_poses["ep1"].tobytes() == want_poses["ep1"].tobytes()
+    assert read_config(out)["tasks"]["turn_abbreviation_scale"] == 1.0
+    assert "keeping the run's own values" in res.output  # the note may list only the first few
+    assert ("format 0" in res.output and "could not be verified" in res.output) == (fmt == 0)
 
 
 @pytest.mark.parametrize("fmt", [0, 1])
