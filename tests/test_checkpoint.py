@@ -31,7 +31,14 @@ from experiments.config import (
     with_legacy_values,
 )
 from experiments.digest import digests
-from experiments.runfile import TABLES, open_run, read_config, read_poses, read_table
+from experiments.runfile import (
+    TABLES,
+    RecordError,
+    open_run,
+    read_config,
+    read_poses,
+    read_table,
+)
 from experiments.runner import Branch, Interrupted, run
 from robot.kinematics import link_poses
 from robot.model import HUMANOID
@@ -225,7 +232,79 @@ def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Pa
     assert provenance["source"] == str(ref) and provenance["from_episode"] == 32
     assert provenance["seed"] == 5 and provenance["source_seed"] == 0
     assert read_config(a)["seed"] == 5
-    assert (read_table(a, "modules")[:1] == read_table(ref, "modules")[:1]).all()
+    # every module made in the first 32 episodes, as the source made it
+    mine, theirs = read_table(a, "modules"), read_table(ref, "modules")
+    before = theirs[theirs["created"] < 32]
+    assert len(before) >= 8 and len(set(before["task"])) == 3  # crawl's and the turns'
+    copied = mine[mine["created"] < 32]
+    assert len(copied) == len(before)
+    for col in before.dtype.names:
+        if col != "removed":
+            assert np.array_equal(copied[col], before[col]), col
+    gone = (before["removed"] >= 0) & (before["removed"] < 32)
+    assert np.array_equal(copied["removed"][gone], before["removed"][gone])
+    assert np.all((copied["removed"][~gone] < 0) | (copied["removed"][~gone] >= 32))
+    # the poses: the same in both branches, bit for bit, and the branch's own
+    with open_run(a) as f, open_run(b) as g, open_run(ref) as h:
+        assert sorted(f["poses"]) == sorted(g["poses"]) == sorted(h["poses"]) == ["ep35"]
+        assert np.array_equal(f["poses/ep35"][...], g["poses/ep35"][...])
+        assert dict(f["poses/ep35"].attrs) == dict(g["poses/ep35"].attrs)
+        assert not np.array_equal(f["poses/ep35"][...], h["poses/ep35"][...])
+
+
+#: A process that arms tests/lsf_killed_in_checkpoint.py, then runs a config (JSON) in
+#: experiments.runner.run, branched from a run's snapshot, a checkpoint after every episode.
+KILLED_BRANCH = """
+import json, sys
+from pathlib import Path
+sys.path.insert(0, {tests!r})
+from lsf_killed_in_checkpoint import arm
+arm(sys.argv[1])
+from experiments.config import config_from_dict
+from experiments.runner import Branch, run
+config = config_from_dict(json.loads(sys.argv[2]))
+run(config, Path(sys.argv[3]), branch=Branch(Path(sys.argv[4]), int(sys.argv[5])),
+    checkpoint_every=1, command="pytest")
+"""
+
+
+def test_a_run_killed_inside_its_maze_stage_resumes_bit_for_bit(ref: Path,
+                                                                 tmp_path: Path) -> None:
+    """The maze stage of the smoke preset learns nothing a lost state would change (θ starts
+    at 0 and no goal is reached: Q(λ) stays 0), so it is branched at the maze's start (32) with
+    θ starting at 10, as the paper's maze does (experiments.config.MAZE_DYNA), and 2 maze
+    episodes: the planning module then learns. SIGKILLed in its checkpoint at 34, the branch
+    resumes from the one at 33, inside the maze stage, and ends as the uninterrupted branch:
+    every table, the last maze episode's poses and every module array, bit for bit."""
+    smoke = preset("smoke", task="maze", seed=5, episodes=34)
+    assert smoke.stages[-1] == ("maze", 2)
+    config = dataclasses.replace(smoke, dyna=dataclasses.replace(smoke.dyna, theta_init=10.0))
+    want = run(config, tmp_path / "want.h5", branch=Branch(ref, 32), checkpoint_every=34,
+               command="pytest")
+    out = tmp_path / "k.h5"
+    script = KILLED_BRANCH.format(tests=str(Path(__file__).parent))
+    res = subprocess.run([sys.executable, "-c", script, "3", json.dumps(config.to_dict()),
+                          str(out), str(ref), "32"], capture_output=True, text=True, env=ENV,
+                         timeout=300, check=False)  # writes at 32, 33, then 34: killed
+    assert res.returncode == -signal.SIGKILL, res.stderr
+    ckpt = checkpoint.read(out)
+    assert ckpt.episodes_done == 33 and len(read_table(out)) == 34
+    assert ckpt.tables["episodes"]["task"][32] == b"maze"
+    planning = [k for k in ckpt.arrays if k.endswith("dyna/qlambda/approx/theta")]
+    assert planning and not np.all(ckpt.arrays[planning[0]] == 10.0)  # it has learned
+    notes: list[str] = []
+    run(config, out, resume=True, checkpoint_every=1, notify=notes.append, command="pytest")
+    assert any("at episode 33/34" in n for n in notes), notes
+    assert_same_run(out, want)
+    with open_run(out) as f, open_run(want) as g:
+        assert sorted(f["poses"]) == sorted(g["poses"]) == ["ep33"]
+        assert np.array_equal(f["poses/ep33"][...], g["poses/ep33"][...])
+    # and the state it ends with (every module's arrays, the Dyna models included, and the RNG)
+    a, b = checkpoint.read(out), checkpoint.read(want)
+    assert a.episodes_done == b.episodes_done == 34 and sorted(a.arrays) == sorted(b.arrays)
+    for key, value in b.arrays.items():
+        assert a.arrays[key].tobytes() == value.tobytes(), key
+    assert a.meta["rng"] == b.meta["rng"]
 
 
 def test_branch_refusals(ref: Path, tmp_path: Path) -> None:
@@ -289,12 +368,43 @@ def test_every_field_added_since_format_0_has_a_legacy_value() -> None:
     added = now - FIELDS_V0
     assert added <= set(LEGACY_VALUES), sorted(added - set(LEGACY_VALUES))
     assert not FIELDS_V0 - now, "a format-0 field disappeared: old runs would not resume"
-    old = {k: v for k, v in json.loads(json.dumps(RunConfig().to_dict())).items()}
-    filled = leaf_paths(with_legacy_values(old))
-    for path, value in LEGACY_VALUES.items():
-        if path not in leaf_paths(old):
-            assert filled[path] == json.loads(json.dumps(value))
     assert config_from_dict(json.loads(json.dumps(RunConfig().to_dict()))) == RunConfig()
+
+
+def _strip_to(d: dict[str, Any], keep: frozenset[str], prefix: str = "") -> dict[str, Any]:
+    """``d`` with only the dotted leaf paths in ``keep`` (empty sections dropped)."""
+    out: dict[str, Any] = {}
+    for k, v in d.items():
+        path = f"{prefix}.{k}" if prefix else k
+        if isinstance(v, dict):
+            sub = _strip_to(v, keep, path)
+            if sub:
+                out[k] = sub
+        elif path in keep:
+            out[k] = v
+    return out
+
+
+def test_a_format_0_config_takes_every_legacy_value_not_the_default() -> None:
+    """A config with only the fields of format 0 (FIELDS_V0): every field added since is filled
+    with its LEGACY_VALUES entry, the format-0 fields keep the saved values, and the RunConfig
+    built from it has the legacy values where the defaults differ now."""
+    now = json.loads(json.dumps(RunConfig().to_dict()))
+    old = _strip_to(now, FIELDS_V0)
+    assert set(leaf_paths(old)) == FIELDS_V0 & set(leaf_paths(now))
+    old["seed"], old["learner"]["gamma"] = 7, 0.5  # saved values, not defaults
+    missing = set(LEGACY_VALUES) - set(leaf_paths(old))
+    assert missing == set(LEGACY_VALUES)  # every legacy path is one to fill
+    filled = leaf_paths(with_legacy_values(old))
+    for path in sorted(missing):
+        assert filled[path] == json.loads(json.dumps(LEGACY_VALUES[path])), path
+    assert filled["seed"] == 7 and filled["learner.gamma"] == 0.5
+    got = leaf_paths(json.loads(json.dumps(config_from_dict(old).to_dict())))
+    differ = [p for p in sorted(missing) if leaf_paths(now)[p] != filled[p]]
+    assert differ  # some defaults have moved on since format 0: those must not be taken
+    for path in differ:
+        assert got[path] == filled[path] != leaf_paths(now)[path], path
+    assert got["seed"] == 7 and got["learner.gamma"] == 0.5
 
 
 def test_resume_keeps_the_runs_own_values(tmp_path: Path) -> None:
@@ -382,10 +492,13 @@ def test_sigterm_checkpoints_and_exits_143(ref: Path, tmp_path: Path) -> None:
     deadline = time.monotonic() + 120
     while time.monotonic() < deadline:
         time.sleep(0.3)
+        assert proc.poll() is None, proc.communicate()
         try:
             if len(read_table(out)) >= 3:
                 break
-        except Exception:  # noqa: BLE001  (not written yet)
+        except RecordError:  # not there yet, or caught mid-flush (open_run's one line)
+            continue
+        except (OSError, KeyError):  # a table read while the writer replaces the file
             continue
     proc.send_signal(signal.SIGTERM)
     _, err = proc.communicate(timeout=120)
