@@ -360,3 +360,17 @@ def test_runs_made_before_the_fingerprint_read_unknown() -> None:
         lines = span_lines({k: f.attrs[k] for k in f.attrs})
     assert lines == [f"{UNKNOWN} (not recorded: lsf before issue 17)"]
     assert f"arithmetic     {UNKNOWN}" in lsf_cli("show", old)
+
+
+def test_a_field_the_first_machine_did_not_record_is_not_a_difference() -> None:
+    """A fingerprint written by an earlier lsf (without OpenBLAS's thread counts, added later)
+    does not make a resume on the same machine announce other arithmetic; a real change does."""
+    from experiments.runfile.arithmetic import differences
+
+    now = fingerprint()
+    before = json.loads(json.dumps(now))
+    for lib in before["blas"].values():
+        del lib["threads"]
+    assert differences(before, now) == []
+    next(iter(before["blas"].values()))["corename"] = "SkylakeX"
+    assert differences(before, now) == ["blas"]

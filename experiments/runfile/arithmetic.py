@@ -177,11 +177,19 @@ def _field(fp: dict[str, Any], key: str) -> Any:
     return fp
 
 
+def _recorded_differ(before: Any, now: Any) -> bool:
+    """Whether ``now`` differs from ``before`` in what ``before`` recorded (a key an earlier
+    lsf did not record, e.g. OpenBLAS's thread count, is not compared)."""
+    if isinstance(before, dict) and isinstance(now, dict):
+        return any(_recorded_differ(v, now.get(k)) for k, v in before.items())
+    return before != now
+
+
 def differences(before: Any, now: dict[str, Any]) -> list[str]:
     """The deciding fields that differ (names), [] if none or ``before`` is unknown."""
     if not isinstance(before, dict):
         return []
-    return [k for k in DECIDING if _field(before, k) != _field(now, k)]
+    return [k for k in DECIDING if _recorded_differ(_field(before, k), _field(now, k))]
 
 
 def summary(fp: Any) -> str:
