@@ -53,7 +53,7 @@ lint: $(STAMP)
 	$(VENV)/bin/ruff check .
 	$(PY) -m mypy
 
-# The main job: the whole HumanoidMaze sequence (4000 episodes, at most ~9 CPU-hours with dWorldStep: README "Ten runs").
+# The main job: the whole HumanoidMaze sequence (4000 episodes, at most ~9 CPU-hours with dWorldStep: docs/reproduce.md).
 # Resumes where a previous `make run` stopped.
 # The run file is the command's default, runs/maze-fusion-s$(SEED).h5, so that
 # `lsf run maze --seed $(SEED) --resume` continues it too.
@@ -63,7 +63,7 @@ run: $(STAMP)
 # The paper's ten HumanoidMaze runs (SEEDS, default 0-9), JOBS at a time (default: every core),
 # resumable (rerun after a stop), into OUT, then the figures (into FIGURES) and the maze success
 # count. STEP=quick for QuickStep, PRESET=short for the study preset. A run is at most
-# ~9 CPU-hours with dWorldStep, ~7 with QuickStep (README "Ten runs").
+# ~9 CPU-hours with dWorldStep, ~7 with QuickStep (docs/reproduce.md).
 reproduce-10-runs: $(STAMP)
 	$(LSF) reproduce --seeds $(SEEDS) --step-function $(STEP) --preset $(PRESET) \
 	  --jobs $(JOBS) --out $(OUT) --figures $(FIGURES)

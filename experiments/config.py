@@ -1,7 +1,7 @@
 """Every parameter of a run, with the paper's value as default, in one place.
 
 Tags as in docs/algorithms.md: [P] paper, [S] SkyAI, [D] a design choice of ours (each [D] is also a
-row of the README's "Deviations" table). Presets: ``paper`` (the defaults) and ``smoke`` (short
+row of docs/deviations.md). Presets: ``paper`` (the defaults) and ``smoke`` (short
 episodes, few of them, for tests).
 """
 
@@ -104,7 +104,7 @@ SMOKE_SEQUENCE = (("crawl", 16), ("turn-left", 8), ("turn-right", 8), ("maze", 4
 #: crawl and maze episodes (crawl 700, turns 1000 each as in the paper, maze 300), to study the
 #: maze stage in three quarters of a paper run. Not a paper result. The turns were 400 each
 #: until a 1000-episode turn-left run showed a turn learned only at about episode 800
-#: (README "Results so far"); the crawl is learned by about episode 400.
+#: (docs/results.md); the crawl is learned by about episode 400.
 SHORT_SEQUENCE = (("crawl", 700), ("turn-left", 1000), ("turn-right", 1000), ("maze", 300))
 SEQUENCES = {"paper": PAPER_SEQUENCE, "short": SHORT_SEQUENCE, "smoke": SMOKE_SEQUENCE}
 

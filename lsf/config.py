@@ -1,7 +1,7 @@
 """The configuration of the learners and of LS fusion, beside the code it configures.
 
 Tags as in docs/algorithms.md: [P] paper, [S] SkyAI, [D] a design choice of ours (each [D] is also a
-row of the README's "Deviations" table). The run configuration that composes these
+row of docs/deviations.md). The run configuration that composes these
 (``experiments.config.RunConfig``) keeps them under its ``learner`` and ``fusion`` keys;
 Dyna-MG's configuration is :class:`lsf.learners.dyna.DynaConfig`.
 """

@@ -69,7 +69,7 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
     checkpointed, then exit 128 + the signal (143, 130, 129); a second one stops them at once.
     If this process is killed (SIGKILL), its workers stop by themselves, checkpointed.
 
-    A run of the paper preset (4000 episodes) takes many CPU-hours: README "Ten runs"."""
+    A run of the paper preset (4000 episodes) takes many CPU-hours: docs/reproduce.md."""
     from experiments.parallel import (
         LAST_MAZE,
         RayUnavailable,

@@ -30,7 +30,7 @@ STUCK_RULES = ("flipped-or-motionless", "none")
 
 @dataclass(frozen=True)
 class MazeConfig:
-    """Every maze parameter; all [D] (docs/maze.md), in the README's Deviations table."""
+    """Every maze parameter; all [D] (docs/maze.md), in docs/deviations.md."""
 
     L: float = 1.0  # arena half-width [m]: walls on the square [-L, L]^2  # noqa: N815
     #: def-walls map 3 in unit coordinates (× L): one slanted inner wall

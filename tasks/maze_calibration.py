@@ -27,7 +27,7 @@ CALIBRATION_RULES = ("calibrated", "fixed")
 
 @dataclass(frozen=True)
 class CalibrationConfig:
-    """[D] docs/maze.md §5: how the subtask durations are set (README, Deviations).
+    """[D] docs/maze.md §5: how the subtask durations are set (docs/deviations.md).
 
     ``rule`` "calibrated": from the subtasks' recent episodes when H is built; "fixed": the
     durations of ``MazeConfig.subtask_durations`` (the behaviour before calibration existed).

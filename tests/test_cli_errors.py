@@ -73,9 +73,9 @@ def test_a_group_without_its_command_still_shows_its_help() -> None:
     assert "Error" not in res.output
 
 
-def test_run_help_and_readme_give_the_same_default_output_name() -> None:
+def test_run_help_and_the_usage_doc_give_the_same_default_output_name() -> None:
     res = CliRunner().invoke(cli, ["run", "--help"], prog_name="lsf")
     help_text = " ".join(res.output.split())
-    readme = " ".join((Path(__file__).parents[1] / "README.md").read_text().split())
+    readme = " ".join((Path(__file__).parents[1] / "docs/usage.md").read_text().split())
     for name in ("runs/TASK-fusion-sSEED.h5", "runs/TASK-scratch-DOFdof-sSEED.h5"):
         assert name in help_text.replace("- ", "-") and f"`{name}`" in readme

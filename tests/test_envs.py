@@ -30,7 +30,7 @@ def test_check_env_passes(env_id: str, dof: int) -> None:
     env = gym.make(env_id, dof=dof, step_function="quick", task_config=SHORT).unwrapped
     with warnings.catch_warnings():
         warnings.simplefilter("error")  # a checker warning is a failure, but the advice to
-        # normalise the action box: its bounds are the joint limits by design (the README's
+        # normalise the action box: its bounds are the joint limits by design (docs/usage.md's
         # example rescales it with gymnasium.wrappers.RescaleAction)
         warnings.filterwarnings("ignore", message=".*symmetric and normalized space")
         # and the unbounded observation box (as Gymnasium's MuJoCo environments: no bound holds

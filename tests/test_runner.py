@@ -261,7 +261,7 @@ def test_sigkill_while_writing_a_checkpoint(reference: tuple[Path, float], tmp_p
     assert_same_run(out, ref)
 
 
-#: SMOKE on QuickStep, as the paper-sized runs go (README: the short runs)
+#: SMOKE on QuickStep, as the paper-sized runs go (docs/results.md: the short runs)
 QUICK = [*SMOKE, "--step-function", "quick"]
 
 
