@@ -19,7 +19,7 @@ variables (or ``OPENBLAS_NUM_THREADS``) to another value (kept: some machines se
 when numpy was loaded first (too late).
 The CLI, the pool's workers, Ray's tasks (:func:`worker_env`), ``lsf.envs`` and the tests call
 :func:`set_up`; what took effect is read back into each run file
-(experiments.runfile.arithmetic).
+(experiments.run.runfile.arithmetic).
 """
 
 from __future__ import annotations

@@ -87,9 +87,9 @@ def bench_sim(
         raise BenchCliError(f"--repeats {repeats} must be at least 1")
     if warmup < 0:
         raise BenchCliError(f"--warmup {warmup:g} must be >= 0")
-    from experiments.bench_c import BenchError
-    from experiments.bench_scenarios import SCENARIOS
-    from experiments.bench_sim import run_benchmark
+    from experiments.bench.c_driver import BenchError
+    from experiments.bench.scenarios import SCENARIOS
+    from experiments.bench.sim import run_benchmark
 
     def progress(line: str) -> None:
         click.echo(line, err=True)
@@ -122,8 +122,8 @@ def bench_sim(
               help="JSON to write; the learning-curve PNG goes beside it.")
 def bench_learn(run_file: Path, window: int, out: Path | None) -> None:
     """Summarise a learning run (single-LS agent) as JSON plus a learning-curve PNG."""
-    from experiments.bench_learn import plot_curve, summarize
-    from experiments.runfile import RecordError
+    from experiments.bench.learn import plot_curve, summarize
+    from experiments.run.runfile import RecordError
 
     if window < 1:
         raise BenchCliError(f"--window {window} must be at least 1")
@@ -151,8 +151,8 @@ def bench_maze(run_file: Path, window: int, as_json: bool, out: Path | None) -> 
     """Summarise a HumanoidMaze run (any preset, complete or not): per stage first/last R, the
     crawl's displacement, the turns' heading change and early ends, wall time and modules; the
     calibrated durations, first goal, greedy evaluations and maze success of the maze stage."""
-    from experiments.bench_maze import MazeBenchError, plot_sequence, summarize, summary_lines
-    from experiments.runfile import RecordError
+    from experiments.bench.maze import MazeBenchError, plot_sequence, summarize, summary_lines
+    from experiments.run.runfile import RecordError
 
     if window < 1:
         raise BenchCliError(f"--window {window} must be at least 1")
@@ -192,7 +192,7 @@ def bench_connection(run_file: Path, episode: int | None, n: int, seed: int, exp
     """How well the primitives connect: from RUN's stage snapshot, greedy and in the open, each
     primitive B after each primitive A and B alone, its effect per execution, spread, flips and
     score (after A over alone)."""
-    from experiments.bench_connection import ConnectionMeasureError, measure
+    from experiments.bench.connection import ConnectionMeasureError, measure
 
     try:
         result = measure(run_file, episode, n, seed, explore)
@@ -221,9 +221,9 @@ def bench_summary(run_files: tuple[Path, ...], out: Path) -> None:
     """The maze success of HumanoidMaze runs and branches: per run its success (goals of the
     final evaluations), first goal, goal rate and primitives' figures; per mode of the
     primitives the successes over its complete runs, beside the paper's 9/10."""
-    from experiments.bench_maze import MazeBenchError
-    from experiments.paper_summary import markdown, summarize_runs
-    from experiments.runfile import RecordError
+    from experiments.bench.maze import MazeBenchError
+    from experiments.bench.paper_summary import markdown, summarize_runs
+    from experiments.run.runfile import RecordError
 
     command = "lsf bench summary " + " ".join(map(str, run_files)) + f" --out {out}"
     try:
@@ -247,8 +247,8 @@ def bench_summary(run_files: tuple[Path, ...], out: Path) -> None:
               help="JSON to write; learning-curve and module-transition PNGs go beside it.")
 def bench_fusion(fusion_file: Path, baseline_file: Path, window: int, out: Path | None) -> None:
     """Compare a fusion run with a single-LS baseline run of the same length and step function."""
-    from experiments.bench_learn import compare_fusion, plot_fusion
-    from experiments.runfile import RecordError
+    from experiments.bench.learn import compare_fusion, plot_fusion
+    from experiments.run.runfile import RecordError
 
     try:
         summary = compare_fusion(fusion_file, baseline_file, window)
@@ -293,7 +293,7 @@ def bench_episode(names: tuple[str, ...], step_functions: tuple[str, ...], loops
         raise BenchCliError(f"--seed {seed} must be a non-negative integer")
     if not 0 < maze_seconds <= 300:
         raise BenchCliError(f"--maze-seconds {maze_seconds:g} must be in (0, 300]")
-    from experiments.bench_episode import EPISODES, LOOPS, STEP_FUNCTIONS, run_profile
+    from experiments.bench.episode import EPISODES, LOOPS, STEP_FUNCTIONS, run_profile
 
     results = run_profile(names or EPISODES, step_functions or STEP_FUNCTIONS, loops or LOOPS,
                           seed=seed, maze_seconds=maze_seconds,
@@ -317,7 +317,7 @@ def bench_cost(run_files: tuple[Path, ...], profile_file: Path | None, as_json: 
     """CPU-hours of one 4000-episode HumanoidMaze run and of make reproduce-10-runs, from the
     run files' wall seconds per simulated second (per task and step function) and typical
     episode lengths; stages no file measured are extrapolated, and said so."""
-    from experiments.bench_cost import CostError, cost_lines, run_cost
+    from experiments.bench.cost import CostError, cost_lines, run_cost
 
     for path in run_files:
         if not path.is_file():
@@ -347,11 +347,11 @@ def bench_cost(run_files: tuple[Path, ...], profile_file: Path | None, as_json: 
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), default=None,
               help="Also write the JSON here.")
 def bench_checkpoint(checkpoint_file: Path, repeats: int, out: Path | None) -> None:
-    """Size and write time of a real checkpoint re-written by experiments.checkpoint.save, and
+    """Size and write time of a real checkpoint re-written by experiments.run.checkpoint.save, and
     of its arrays without and with HDF5 compression (lzf, gzip level 1, with/without shuffle)."""
     if repeats < 1:
         raise BenchCliError(f"--repeats {repeats} must be at least 1")
-    from experiments.bench_cost import checkpoint_cost
+    from experiments.bench.cost import checkpoint_cost
 
     try:
         res = checkpoint_cost(checkpoint_file, repeats)

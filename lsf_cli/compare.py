@@ -64,13 +64,13 @@ def compare(task: str, agents_text: str, seeds_text: str, episodes: int | None,
     run still being written may be read); a file of another step function, of other crawl
     settings (preset, any parameter), or with too few crawl episodes is refused, before any
     run, with one line naming it and the difference. OUT/compare.json names the files."""
-    from experiments.compare import CompareError, RunsIncomplete, parse_agents, run_agents
-    from experiments.compare_curves import load_curves
-    from experiments.compare_report import write_outputs
-    from experiments.compare_reuse import FUSION, reused_fusion
-    from experiments.compare_stats import summarise
-    from experiments.ray_runs import RayUnavailable
-    from experiments.runner import RunExists
+    from experiments.compare.agents import CompareError, RunsIncomplete, parse_agents, run_agents
+    from experiments.compare.curves import load_curves
+    from experiments.compare.report import write_outputs
+    from experiments.compare.reuse import FUSION, reused_fusion
+    from experiments.compare.stats import summarise
+    from experiments.parallel.ray_runs import RayUnavailable
+    from experiments.run.runner import RunExists
     from lsf_cli.reproduce import parse_seeds
 
     try:

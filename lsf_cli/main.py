@@ -147,8 +147,8 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     Ctrl-C or SIGTERM stops after the episode in progress, checkpointed (exit 130, or 143
     for SIGTERM); a second one stops at once. Continue with the same command and --resume.
     """
-    from experiments.resume import with_source_sections
-    from experiments.runner import (
+    from experiments.run.resume import with_source_sections
+    from experiments.run.runner import (
         Branch,
         Interrupted,
         Progress,

@@ -1,5 +1,5 @@
 """`lsf maze surrogate`: the maze stage on a kinematic model of the primitives, for fast study
-(experiments/surrogate.py, docs/maze.md)."""
+(experiments/maze_study/surrogate.py, docs/maze.md)."""
 
 from __future__ import annotations
 
@@ -52,7 +52,7 @@ def surrogate(seeds: str, from_run: Path | None, episodes: int, jobs: int | None
     on the real maze task, BFs, learners and calibration, with a kinematic model of crawl,
     turn-left and turn-right: median episodes to the first goal and the share of seeds whose
     final greedy evaluations reach the goal in at least 2 of 3."""
-    from experiments.surrogate import DEFAULT_MODEL, SurrogateSettings, fit_model, study
+    from experiments.maze_study.surrogate import DEFAULT_MODEL, SurrogateSettings, fit_model, study
 
     seed_list = parse_seeds(seeds)
     if episodes < 1:

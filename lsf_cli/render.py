@@ -25,7 +25,7 @@ def render(run_file: Path, episode: int | None, out: Path | None, fps: float) ->
 
     `lsf run` records the poses of one episode in each 100 of a crawl or turn stage and of
     the last maze episode; `--record-poses N` records episode N too."""
-    from experiments.render import RecordError, RenderError, load_episode, render_episode
+    from experiments.analysis.render import RecordError, RenderError, load_episode, render_episode
 
     if episode is not None and episode < 0:
         raise UsageError(f"--episode {episode}: episodes count from 0")

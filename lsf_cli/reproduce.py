@@ -70,7 +70,8 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
     If this process is killed (SIGKILL), its workers stop by themselves, checkpointed.
 
     A run of the paper preset (4000 episodes) takes many CPU-hours: docs/reproduce.md."""
-    from experiments.parallel import (
+    from experiments.analysis.plots import plot_runs
+    from experiments.parallel.batch import (
         LAST_MAZE,
         RayUnavailable,
         RunsFailed,
@@ -78,9 +79,8 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         run_many,
         success_count,
     )
-    from experiments.plots import plot_runs
-    from experiments.runfile import RecordError
-    from experiments.runner import RunExists
+    from experiments.run.runfile import RecordError
+    from experiments.run.runner import RunExists
 
     try:
         seeds = parse_seeds(seeds_text)
@@ -119,7 +119,7 @@ def reproduce(seeds_text: str, jobs: int | None, ray_address: str | None, preset
         click.echo("lsf reproduce: interrupted while drawing the figures; the runs are done: "
                    "`lsf plot` draws them", err=True)
         sys.exit(130)
-    from experiments.maze_success import maze_success as evaluation_success
+    from experiments.analysis.maze_success import maze_success as evaluation_success
 
     greedy = 0
     for path in paths:

@@ -12,9 +12,9 @@ import numpy as np
 from lsf_cli.errors import UsageError
 
 if TYPE_CHECKING:
-    from experiments.plots import Run
+    from experiments.analysis.plots import Run
 
-FIGURES = ("4", "5", "6", "7")  # experiments.plots.FIGURES (imported by `lsf plot` only)
+FIGURES = ("4", "5", "6", "7")  # experiments.analysis.plots.FIGURES (imported by `lsf plot` only)
 
 LAST_N = 10  # "last R": the mean of R over a task's last 10 episodes
 
@@ -91,8 +91,8 @@ def calibration_lines(attrs: dict) -> list[str]:
 
 def evaluation_lines(path: Path) -> list[str]:
     """The final greedy evaluations of the maze and the run's maze success."""
-    from experiments.maze_success import maze_success
-    from experiments.runfile import read_table
+    from experiments.analysis.maze_success import maze_success
+    from experiments.run.runfile import read_table
 
     evals = read_table(path, "evaluations")
     if not len(evals):
@@ -102,8 +102,8 @@ def evaluation_lines(path: Path) -> list[str]:
 
 
 def arithmetic_lines(attrs: dict) -> list[str]:
-    """The arithmetic fingerprint(s) the run spans (experiments.runfile.arithmetic)."""
-    from experiments.runfile.arithmetic import span_lines
+    """The arithmetic fingerprint(s) the run spans (experiments.run.runfile.arithmetic)."""
+    from experiments.run.runfile.arithmetic import span_lines
 
     spans = span_lines(attrs)
     return [f"arithmetic     {spans[0]}", *(f"               {s}" for s in spans[1:])]
@@ -111,7 +111,7 @@ def arithmetic_lines(attrs: dict) -> list[str]:
 
 def summary_lines(run: Run) -> list[str]:
     """`lsf show`'s text for one run."""
-    from experiments.status import run_status
+    from experiments.run.status import run_status
 
     attrs = run.attrs
     config = run.config
@@ -143,8 +143,8 @@ def summary_lines(run: Run) -> list[str]:
 
 
 def _load(path: Path) -> Run:
-    from experiments.plots import load_run
-    from experiments.runfile import RecordError
+    from experiments.analysis.plots import load_run
+    from experiments.run.runfile import RecordError
 
     try:
         return load_run(path)
@@ -172,8 +172,8 @@ def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool,
     recorded poses (if any run recorded poses). Every title names the preset, the step
     function and the runs' seeds. Runs of different step functions, presets or tasks, and one
     run given twice, are refused (one line naming the two files) unless --allow-mixed."""
-    from experiments.plots import MixedRuns, plot_runs
-    from experiments.runfile import RecordError
+    from experiments.analysis.plots import MixedRuns, plot_runs
+    from experiments.run.runfile import RecordError
 
     try:
         written = plot_runs(runs, out, figs or FIGURES, gif=gif, echo=click.echo,
@@ -194,10 +194,10 @@ def show(run_file: Path) -> None:
     """Summarise a run file: its status (complete, interrupted, inconsistent), preset, task
     sequence, LS, primitive schedule, step function, tasks with their last R, modules by LS,
     and for the maze the calibrated subtask durations and the maze success."""
-    from experiments import checkpoint
+    from experiments.run import checkpoint
 
     if not run_file.is_file() and not run_file.is_dir() and checkpoint.exists(run_file):
-        from experiments.status import run_status
+        from experiments.run.status import run_status
 
         click.echo(f"run file       {run_file} (missing)")
         click.echo(f"status         {run_status(run_file)}")
@@ -207,7 +207,7 @@ def show(run_file: Path) -> None:
     except UsageError:
         if not checkpoint.exists(run_file):
             raise
-        from experiments.status import run_status
+        from experiments.run.status import run_status
 
         click.echo(f"run file       {run_file} (unreadable)")
         click.echo(f"status         {run_status(run_file)}")

@@ -202,7 +202,7 @@ class Simulator:
         """``step_control(row, n_steps, on_step)`` for each row of ``targets`` (n, 17) in turn
         (one action's control steps), with the same results bit for bit. The compiled loop runs
         them in one call when ``on_step`` is a StepReward (or None) and ``step_control`` is not
-        wrapped on the instance (experiments/poses.py samples poses per control step)."""
+        wrapped on the instance (experiments/run/poses.py samples poses per control step)."""
         if (self._compiled is not None and "step_control" not in vars(self)
                 and (on_step is None or isinstance(on_step, StepReward))):
             self.run_rows(targets, n_steps, on_step)

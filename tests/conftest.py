@@ -112,7 +112,7 @@ def _smoke_run(tmp_path_factory: pytest.TempPathFactory, name: str, **overrides:
                ) -> SmokeRun:
     """The smoke HumanoidMaze run of seed 0 with ``overrides``, in this process, a checkpoint
     every 4 episodes."""
-    import experiments.runner as runner
+    import experiments.run.runner as runner
     from experiments.config import preset
 
     config = preset("smoke", task="maze", seed=0, **overrides)

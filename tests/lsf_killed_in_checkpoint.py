@@ -3,12 +3,12 @@ included): how the tests kill a run exactly while it writes a checkpoint, withou
 product.
 
 - ``N``: in the middle of the write, after part of the ``.tmp`` file is written and flushed;
-- ``Nr``: between the two renames of the N-th write (experiments.checkpoint.save): the complete
+- ``Nr``: between the two renames of the N-th write (experiments.run.checkpoint.save): the complete
   ``.tmp`` is written and the newest checkpoint has become the previous generation, but the
   ``.tmp`` is not yet the newest (N >= 2: the first write has no newest one to move).
 
 Usage: python tests/lsf_killed_in_checkpoint.py N|Nr run crawl ...; or, in a script that runs
-experiments.runner.run itself, ``arm("N")`` first.
+experiments.run.runner.run itself, ``arm("N")`` first.
 """
 
 from __future__ import annotations
@@ -23,11 +23,11 @@ from typing import Any
 import h5py
 import numpy as np
 
-from experiments import checkpoint
+from experiments.run import checkpoint
 
 
 class _OsBetweenTheRenames(ModuleType):
-    """``os`` as experiments.checkpoint sees it: ``replace(F.ckpt, F.ckpt.1)`` during the armed
+    """``os`` as experiments.run.checkpoint sees it: ``replace(F.ckpt, F.ckpt.1)`` during the armed
     write renames, then SIGKILLs the process; everything else is the real ``os``."""
 
     armed = False

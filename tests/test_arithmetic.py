@@ -1,5 +1,5 @@
 """The pinned arithmetic (lsf/arithmetic.py) and its fingerprint in run files
-(experiments/runfile/arithmetic.py): the same bits as the shared reference machine's, a
+(experiments/run/runfile/arithmetic.py): the same bits as the shared reference machine's, a
 fingerprint that reads what the libraries run, and the line a resume on other arithmetic prints.
 """
 
@@ -19,10 +19,10 @@ import h5py
 import pytest
 from click.testing import CliRunner
 
-from experiments import checkpoint
-from experiments.digest import digests
-from experiments.runfile import read_table
-from experiments.runfile.arithmetic import UNKNOWN, fingerprint, span_lines
+from experiments.run import checkpoint
+from experiments.run.digest import digests
+from experiments.run.runfile import read_table
+from experiments.run.runfile.arithmetic import UNKNOWN, fingerprint, span_lines
 from lsf import arithmetic
 from lsf_cli.main import cli
 
@@ -33,7 +33,8 @@ EPISODES = 12  # of the reference's 20: the runs part ways by episode 6 (step) a
 STEP_FUNCTIONS = ("step", "quick")
 #: What the environment may set about the arithmetic: cleared to see lsf pin it by itself.
 ARITHMETIC_VARS = (*arithmetic.PINNED, arithmetic.NPY_ENABLE, arithmetic.SWITCH)
-FINGERPRINT = ("import json, sys; {first}from experiments.runfile.arithmetic import fingerprint; "
+FINGERPRINT = ("import json, sys; {first}"
+               "from experiments.run.runfile.arithmetic import fingerprint; "
                "print(json.dumps(fingerprint()))")
 
 
@@ -365,7 +366,7 @@ def test_runs_made_before_the_fingerprint_read_unknown() -> None:
 def test_a_field_the_first_machine_did_not_record_is_not_a_difference() -> None:
     """A fingerprint written by an earlier lsf (without OpenBLAS's thread counts, added later)
     does not make a resume on the same machine announce other arithmetic; a real change does."""
-    from experiments.runfile.arithmetic import differences
+    from experiments.run.runfile.arithmetic import differences
 
     now = fingerprint()
     before = json.loads(json.dumps(now))

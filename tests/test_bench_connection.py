@@ -1,4 +1,4 @@
-"""`lsf bench connection` (experiments/bench_connection.py) on the smoke maze run's snapshot at
+"""`lsf bench connection` (experiments/bench/connection.py) on the smoke maze run's snapshot at
 the maze's start, and the connection matrix of `lsf bench maze` from a subtasks table."""
 
 from __future__ import annotations
@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 from click.testing import CliRunner
 
-from experiments.bench_connection import ALMOST_NOTHING, PRIMITIVES, measure
-from experiments.bench_maze import connection_matrix
-from experiments.runfile import SUBTASK_DTYPE
+from experiments.bench.connection import ALMOST_NOTHING, PRIMITIVES, measure
+from experiments.bench.maze import connection_matrix
+from experiments.run.runfile import SUBTASK_DTYPE
 from lsf_cli.main import cli
 
 

@@ -1,4 +1,4 @@
-"""`lsf bench maze`: a HumanoidMaze run file summarised per stage (experiments.bench_maze), on the
+"""`lsf bench maze`: a HumanoidMaze run file summarised per stage (experiments.bench.maze), on the
 smoke preset's maze run (tests/conftest.py: smoke_maze, made once per session)."""
 
 from __future__ import annotations
@@ -12,8 +12,8 @@ import h5py
 import numpy as np
 from click.testing import CliRunner
 
-from experiments.bench_maze import summarize
-from experiments.runfile import open_run, read_table
+from experiments.bench.maze import summarize
+from experiments.run.runfile import open_run, read_table
 from lsf_cli.main import cli
 
 WINDOW = 4  # the smoke stages have 16, 8, 8 and 4 episodes

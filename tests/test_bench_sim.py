@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from experiments import bench_scenarios
-from experiments import bench_sim as bs
-from experiments.bench_c import Inputs
+from experiments.bench import scenarios as bench_scenarios
+from experiments.bench import sim as bs
+from experiments.bench.c_driver import Inputs
 from lsf_cli.main import cli
 from robot.model import HUMANOID
 
@@ -105,14 +105,14 @@ def test_cli_start_up_imports_no_plotting_signal_or_ray() -> None:
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                           check=True)
     assert proc.stdout.strip() == ""
-    from experiments.plots import FIGURES
+    from experiments.analysis.plots import FIGURES
     from lsf_cli.results import FIGURES as CLI_FIGURES
 
     assert CLI_FIGURES == FIGURES
 
 
 def test_episode_profile_splits_the_time_and_both_loops_agree(tmp_path: Path) -> None:
-    from experiments import bench_episode as be
+    from experiments.bench import episode as be
 
     recs = {}
     be.run_one("crawl-scratch-3dof", "step", "c", True, 0, 1.0, tmp_path, max_time=0.05)
@@ -135,7 +135,7 @@ def test_bench_episode_rejects_bad_arguments_in_one_line() -> None:
 
 
 def test_run_cost_says_what_it_measured_and_what_it_extrapolated() -> None:
-    from experiments.bench_cost import cost_lines, run_cost
+    from experiments.bench.cost import cost_lines, run_cost
 
     run = Path(__file__).resolve().parents[1] / "bench/results/runs/crawl-scratch-3dof-step-s0.h5"
     cost = run_cost([run])
@@ -151,8 +151,8 @@ def test_run_cost_says_what_it_measured_and_what_it_extrapolated() -> None:
 
 
 def test_checkpoint_cost_rewrites_a_checkpoint(tmp_path: Path) -> None:
-    from experiments import checkpoint
-    from experiments.bench_cost import checkpoint_cost
+    from experiments.bench.cost import checkpoint_cost
+    from experiments.run import checkpoint
 
     rng = np.random.default_rng(0)
     arrays = {f"modules/{i}/policy/theta": rng.normal(size=(50, 40)) for i in range(3)}

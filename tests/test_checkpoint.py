@@ -20,7 +20,6 @@ import h5py
 import numpy as np
 import pytest
 
-from experiments import checkpoint
 from experiments.config import (
     FIELDS_V0,
     LEGACY_VALUES,
@@ -30,8 +29,9 @@ from experiments.config import (
     preset,
     with_legacy_values,
 )
-from experiments.digest import digests
-from experiments.runfile import (
+from experiments.run import checkpoint
+from experiments.run.digest import digests
+from experiments.run.runfile import (
     TABLES,
     RecordError,
     open_run,
@@ -39,7 +39,7 @@ from experiments.runfile import (
     read_poses,
     read_table,
 )
-from experiments.runner import Branch, Interrupted, run
+from experiments.run.runner import Branch, Interrupted, run
 from robot.kinematics import link_poses
 from robot.model import HUMANOID
 from tasks.base import TaskConfig
@@ -253,7 +253,7 @@ def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Pa
 
 
 #: A process that arms tests/lsf_killed_in_checkpoint.py, then runs a config (JSON) in
-#: experiments.runner.run, branched from a run's snapshot, a checkpoint after every episode.
+#: experiments.run.runner.run, branched from a run's snapshot, a checkpoint after every episode.
 KILLED_BRANCH = """
 import json, sys
 from pathlib import Path
@@ -261,7 +261,7 @@ sys.path.insert(0, {tests!r})
 from lsf_killed_in_checkpoint import arm
 arm(sys.argv[1])
 from experiments.config import config_from_dict
-from experiments.runner import Branch, run
+from experiments.run.runner import Branch, run
 config = config_from_dict(json.loads(sys.argv[2]))
 run(config, Path(sys.argv[3]), branch=Branch(Path(sys.argv[4]), int(sys.argv[5])),
     checkpoint_every=1, command="pytest")
@@ -335,7 +335,7 @@ def test_a_branch_may_change_what_only_later_stages_use(ref: Path, tmp_path: Pat
 def test_a_branch_keeps_the_sources_maze_and_dyna_settings() -> None:
     """A branch compares what its options say and nothing else: the maze-only sections come
     from the source (legacy values for fields it lacks), not from today's defaults."""
-    from experiments.resume import with_source_sections
+    from experiments.run.resume import with_source_sections
 
     source = preset("smoke", task="maze", seed=0, maze=MazeConfig(
         max_time=1.5, primitives="frozen", eval_start_radius=0.02)).to_dict()
@@ -521,7 +521,7 @@ def test_interrupted_is_picklable_with_its_signal() -> None:
 def test_a_branch_may_change_a_field_of_tasks_that_start_later(ref: Path, tmp_path: Path) -> None:
     """The turns' abbreviation scale shaped none of the crawl's episodes: a branch at the
     start of turn-left (16) may change it, one at 24 (after it) may not. Planned only."""
-    from experiments.resume import RunError, plan
+    from experiments.run.resume import RunError, plan
 
     smoke = preset("smoke", task="maze", seed=2)
     other = dataclasses.replace(smoke, tasks=dataclasses.replace(smoke.tasks,

@@ -11,9 +11,9 @@ import warnings
 import numpy as np
 import pytest
 
-from experiments import bench_sim as bs
+from experiments.bench import sim as bs
 from experiments.config import preset
-from experiments.runner import make_agent
+from experiments.run.runner import make_agent
 from robot import cloop
 from robot.model import HUMANOID
 from robot.sim import SimConfig, SimulationDiverged, Simulator

@@ -1,4 +1,5 @@
-"""`lsf compare` (experiments/compare.py): agents, statistics, mixed runs refused, and the smoke
+"""`lsf compare` (experiments/compare/agents.py): agents, statistics, mixed runs refused, and the
+smoke
 comparison end to end through the run pool (real runs)."""
 
 from __future__ import annotations
@@ -20,7 +21,7 @@ import pytest
 from click.testing import CliRunner
 from scipy import stats
 
-from experiments.compare import (
+from experiments.compare.agents import (
     Agent,
     AgentJob,
     CompareError,
@@ -29,9 +30,9 @@ from experiments.compare import (
     run_agents,
     run_file,
 )
-from experiments.compare_curves import Curves, load_curves
-from experiments.compare_reuse import rows_seed
-from experiments.compare_stats import (
+from experiments.compare.curves import Curves, load_curves
+from experiments.compare.reuse import rows_seed
+from experiments.compare.stats import (
     bootstrap_ci,
     episodes_to,
     iqm,
@@ -39,7 +40,7 @@ from experiments.compare_stats import (
     moving_mean,
     summarise,
 )
-from experiments.runfile import Recorder, attr_json, open_run, read_table
+from experiments.run.runfile import Recorder, attr_json, open_run, read_table
 from lsf_cli.main import cli
 
 
@@ -360,11 +361,11 @@ def test_fusion_from_refuses_files_that_differ(smoke_maze: Any, crawl_run: Path,
     assert not out.exists()
 
 
-#: A writer that `lsf run` could be: the run file open to append (experiments.runfile.Recorder),
+#: A writer that `lsf run` could be: the run file open to append (experiments.run.runfile.Recorder),
 #: its rows 10..15 appended and flushed when told, open until told again.
 WRITER = """
 import sys
-from experiments.runfile import Recorder, attr_json, open_run, read_table
+from experiments.run.runfile import Recorder, attr_json, open_run, read_table
 rows = read_table(sys.argv[2])
 with Recorder.open(sys.argv[1]) as rec:
     print("open", flush=True)

@@ -14,9 +14,9 @@ from typing import Any
 import numpy as np
 import pytest
 
-import experiments.runner as runner
+import experiments.run.runner as runner
 from experiments.config import SMOKE_SEQUENCE, FusionConfig, preset
-from experiments.runfile import read_table
+from experiments.run.runfile import read_table
 from lsf.engine import Fusion, TaskState
 from lsf.module import DynaModule, WfDcobModule
 from lsf.select import select, tau_lsd

@@ -135,3 +135,58 @@ def test_the_circle_walk_finds_one(tmp_path: Path) -> None:
     (tmp_path / "robot" / "b.py").write_text("def f():\n    from robot import a\n")
     (tmp_path / "robot" / "c.py").write_text("from . import a\n")
     assert circles(import_graph(tmp_path)) == [["robot.a", "robot.b"]]
+
+
+# ----------------------------------------------------------------------------- inside experiments/
+#: What each sub-package of experiments/ may import of experiments/ (its __init__ says why).
+SUBPACKAGE_MAY_IMPORT: dict[str, set[str]] = {
+    "run": set(),
+    "analysis": {"run.runfile"},
+    "parallel": {"run", "analysis"},
+    "compare": {"run", "parallel", "analysis"},
+    "bench": {"run", "analysis"},
+    "maze_study": {"run.runfile", "analysis"},
+}
+
+
+def subpackage_edges(root: Path) -> list[str]:
+    """"module imports module" for every import between sub-packages of experiments/ that
+    SUBPACKAGE_MAY_IMPORT does not allow (experiments.config is open to all)."""
+    bad = []
+    for mod, deps in sorted(import_graph(root).items()):
+        parts = mod.split(".")
+        if parts[0] != "experiments" or len(parts) < 3:
+            continue
+        mine = parts[1]
+        for dep in sorted(deps):
+            d = dep.split(".")
+            if d[0] != "experiments" or len(d) < 2 or d[1] in ("config", mine):
+                continue
+            allowed = SUBPACKAGE_MAY_IMPORT.get(mine, set())
+            if not any(".".join(d[1:]).startswith(a) for a in allowed):
+                bad.append(f"{mod} imports {dep}")
+    return bad
+
+
+def test_experiments_sub_packages_import_only_what_their_rule_allows() -> None:
+    assert subpackage_edges(ROOT) == []
+
+
+def test_experiments_has_no_module_at_its_top_but_init_and_config() -> None:
+    top = sorted(p.name for p in (ROOT / "experiments").glob("*.py"))
+    assert top == ["__init__.py", "config.py"]
+    assert set(SUBPACKAGE_MAY_IMPORT) == {p.parent.name for p in
+                                          (ROOT / "experiments").glob("*/__init__.py")}
+
+
+def test_the_sub_package_walk_finds_a_forbidden_edge(tmp_path: Path) -> None:
+    for layer in LAYERS:
+        (tmp_path / layer).mkdir()
+    for sub in ("run", "analysis"):
+        (tmp_path / "experiments" / sub).mkdir()
+        (tmp_path / "experiments" / sub / "__init__.py").write_text("")
+    (tmp_path / "experiments" / "run" / "runner.py").write_text("x = 1\n")
+    (tmp_path / "experiments" / "analysis" / "plots.py").write_text(
+        "from experiments.run.runner import x\n")
+    assert subpackage_edges(tmp_path) == [
+        "experiments.analysis.plots imports experiments.run.runner"]

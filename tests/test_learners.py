@@ -510,7 +510,7 @@ def test_dyna_learns_the_real_maze_sooner_than_plain_qlambda() -> None:
     (docs/maze.md): after 40 episodes Dyna-MG's greedy evaluations reach the goal more often
     than those of the same module without planning, in 2 of 3 evaluations for most seeds."""
     from experiments.config import preset
-    from experiments.surrogate import DEFAULT_MODEL, SurrogateSettings, run_seed
+    from experiments.maze_study.surrogate import DEFAULT_MODEL, SurrogateSettings, run_seed
 
     config = preset("paper", task="maze")
     settings = SurrogateSettings(episodes=40, eval_every=40, n_eval=3)

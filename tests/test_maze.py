@@ -120,7 +120,7 @@ def test_a_flipped_robot_ends_the_episode_as_a_time_out() -> None:
 
 # ----------------------------------------------------------------------------- success
 def test_maze_success_is_at_least_half_of_the_final_greedy_evaluations() -> None:
-    from experiments.maze_success import SuccessRule, final_evaluations
+    from experiments.analysis.maze_success import SuccessRule, final_evaluations
 
     dtype = np.dtype([("episode", "i8"), ("index", "i4"), ("goal", "?")])
     rows = np.array([(25, i, True) for i in range(3)]
@@ -141,7 +141,7 @@ def test_maze_success_is_at_least_half_of_the_final_greedy_evaluations() -> None
 def test_a_run_made_before_the_rule_keeps_its_two_of_three() -> None:
     """Old configs lack the evaluation fields: LEGACY_VALUES give them 3 final evaluations and
     2 of 3, the rule they were made with (the committed short runs, lsf-run/2)."""
-    from experiments.maze_success import maze_success, rule_of
+    from experiments.analysis.maze_success import maze_success, rule_of
 
     old = {"task": "maze", "episodes": 100, "stages": [["maze", 100]]}
     rule = rule_of(old)

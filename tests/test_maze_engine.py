@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-import experiments.runner as runner
+import experiments.run.runner as runner
 from experiments.config import RunConfig, preset
 from lsf.engine import Fusion
 from robot.sim import Simulator

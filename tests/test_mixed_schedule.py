@@ -15,11 +15,11 @@ from typing import Any
 import numpy as np
 import pytest
 
-from experiments import checkpoint
 from experiments.config import config_from_dict, preset
-from experiments.resume import RunError, plan, with_source_sections
-from experiments.runfile import TABLES, open_run, read_config, read_table
-from experiments.runner import Branch, episode_dicts, load_agent_state, make_agent
+from experiments.run import checkpoint
+from experiments.run.resume import RunError, plan, with_source_sections
+from experiments.run.runfile import TABLES, open_run, read_config, read_table
+from experiments.run.runner import Branch, episode_dicts, load_agent_state, make_agent
 from robot.sim import Simulator
 from tasks.schedule import Schedule, ScheduleConfig, chained
 
@@ -247,8 +247,8 @@ def test_readers_leave_chained_episodes_out_or_mark_them(mixed: dict[str, Any],
     subtask figures; Figs. 4-6 leave them out and say so; `lsf show` prints the schedule."""
     from click.testing import CliRunner
 
-    from experiments.bench_maze import summarize
-    from experiments.plots import plot_runs
+    from experiments.analysis.plots import plot_runs
+    from experiments.bench.maze import summarize
     from lsf_cli.main import cli
 
     path, sub = mixed["run"].path, mixed["subtasks"]

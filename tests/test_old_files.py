@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from experiments import checkpoint
-from experiments.runfile import TABLES, read_config
+from experiments.run import checkpoint
+from experiments.run.runfile import TABLES, read_config
 from lsf_cli.main import cli
 
 DATA = Path(__file__).with_name("data") / "old"

@@ -1,4 +1,5 @@
-"""Many runs at once (experiments.parallel, `lsf reproduce`): a spawned process pool and a local
+"""Many runs at once (experiments.parallel.batch, `lsf reproduce`): a spawned process pool and a
+local
 Ray cluster each run two smoke maze seeds and write the same files; finished runs are skipped;
 the maze success count; bad input to `lsf reproduce`."""
 
@@ -13,15 +14,15 @@ import pytest
 from click.testing import CliRunner
 
 from experiments.config import preset
-from experiments.jobs import Job, run_progress
-from experiments.parallel import (
+from experiments.parallel.batch import (
     MazeSuccess,
     _Tracker,
     maze_success,
     run_many,
     success_count,
 )
-from experiments.runfile import Recorder, read_config, read_table
+from experiments.parallel.jobs import Job, run_progress
+from experiments.run.runfile import Recorder, read_config, read_table
 from lsf_cli.main import cli
 from lsf_cli.reproduce import parse_seeds
 

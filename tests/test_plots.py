@@ -13,8 +13,8 @@ import pytest
 from click.testing import CliRunner
 from matplotlib.collections import PolyCollection
 
-from experiments import plots, runsets
-from experiments.runfile import Recorder, RecordError, read_poses
+from experiments.analysis import plots, runsets
+from experiments.run.runfile import Recorder, RecordError, read_poses
 from lsf_cli.main import cli
 from robot.model import HUMANOID, Link
 

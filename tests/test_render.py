@@ -1,4 +1,5 @@
-"""`lsf render` (experiments/render.py): an episode's recorded poses as a GIF of two views, from
+"""`lsf render` (experiments/analysis/render.py): an episode's recorded poses as a GIF of two
+views, from
 float64 poses (`--record-poses` before float32) and float32 ones; one-line errors."""
 
 from __future__ import annotations
@@ -11,9 +12,9 @@ import pytest
 from click.testing import CliRunner
 from PIL import Image
 
-from experiments.render import load_episode, render_episode, render_frames, side_frame
-from experiments.runfile import Recorder
-from experiments.topview import body_outlines
+from experiments.analysis.render import load_episode, render_episode, render_frames, side_frame
+from experiments.analysis.topview import body_outlines
+from experiments.run.runfile import Recorder
 from lsf_cli.main import cli
 from robot.model import HUMANOID
 from robot.sim import Simulator

@@ -25,10 +25,10 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from experiments import checkpoint
+from experiments.analysis.plots import write_fig7
 from experiments.config import preset
-from experiments.plots import write_fig7
-from experiments.runfile import (
+from experiments.run import checkpoint
+from experiments.run.runfile import (
     SCHEMA,
     TABLES,
     Recorder,
@@ -37,7 +37,7 @@ from experiments.runfile import (
     read_poses,
     read_table,
 )
-from experiments.runner import POSE_DT, Progress, config_differences
+from experiments.run.runner import POSE_DT, Progress, config_differences
 from lsf_cli.main import cli
 from tasks.maze import wall_segments
 
@@ -168,7 +168,7 @@ def test_open_run_reads_a_file_being_written(tmp_path: Path) -> None:
     with Recorder.create(path, {"episodes": 1}) as rec:
         rec.append("episodes", {"episode": 0, "task": "crawl", "R": 1.5})
         rec.flush()
-        code = (f"from experiments.runfile import read_table; "
+        code = (f"from experiments.run.runfile import read_table; "
                 f"print(read_table({str(path)!r})['R'][0])")
         out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                              env=ENV, timeout=60, check=False)

@@ -20,8 +20,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments.jobs import checkpoint_done, episode_rows
-from experiments.runfile import read_table
+from experiments.parallel.jobs import checkpoint_done, episode_rows
+from experiments.run.runfile import read_table
 
 pytestmark = pytest.mark.integration
 
@@ -178,7 +178,7 @@ def test_sigterm_stops_every_worker_and_the_runs_resume_bit_identically(tmp_path
         same_rows(runs / f"maze-s{seed}.h5", tmp_path / "ref" / "runs" / f"maze-s{seed}.h5")
 
 
-@pytest.mark.parametrize("sig", [  # SIGHUP takes SIGINT's path (experiments/stopping.py)
+@pytest.mark.parametrize("sig", [  # SIGHUP takes SIGINT's path (experiments/parallel/stopping.py)
     signal.SIGINT, pytest.param(signal.SIGHUP, marks=pytest.mark.slow)])
 def test_sigint_and_sighup_to_the_pid_stop_the_workers(sig: int, tmp_path: Path) -> None:
     with reproduce(tmp_path, episodes=36) as r:

@@ -14,7 +14,7 @@ import time
 from collections.abc import Callable
 from multiprocessing import resource_tracker
 
-from experiments.stopping import SIGNALS, StopSignals, blocked_for_children
+from experiments.parallel.stopping import SIGNALS, StopSignals, blocked_for_children
 
 
 def _settle(done: Callable[[], bool], timeout: float = 2.0) -> bool:

@@ -1,4 +1,5 @@
-"""The maze surrogate (experiments/surrogate.py, lsf maze surrogate; docs/maze.md): the real
+"""The maze surrogate (experiments/maze_study/surrogate.py, lsf maze surrogate; docs/maze.md): the
+real
 maze task, BFs, LS-planning module and calibration with kinematic primitives."""
 
 from __future__ import annotations
@@ -12,9 +13,9 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-import experiments.surrogate as S
+import experiments.maze_study.surrogate as S
 from experiments.config import preset
-from experiments.runfile import Recorder
+from experiments.run.runfile import Recorder
 from lsf_cli.main import cli
 from tasks.maze import Maze
 

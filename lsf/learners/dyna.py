@@ -4,7 +4,8 @@
 Per action end, in this order (§5 [D]): model update -> Q(lambda) update -> queue inserts ->
 planning sweep -> only then choose the next action with the updated theta.
 
-Observed behaviour (the maze surrogate, experiments/surrogate.py, docs/maze.md): the models
+Observed behaviour (the maze surrogate, experiments/maze_study/surrogate.py, docs/maze.md): the
+models
 start at F = 0 and learn by LMS, so a column F_a[:, j] reaches its full mass only after some
 1/(alpha_m phi_j^2) visits of (j, a); until then planning backs theta_a(j) up towards an
 underestimate of gamma V(next). With theta starting at 0 and no reward before the goal, Dyna

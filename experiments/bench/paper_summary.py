@@ -1,0 +1,117 @@
+"""The paper runs' result in one file (issue 18 §4): per run and branch its maze success, first
+goal, goal rate and primitives' figures (from :func:`experiments.bench.maze.summarize`), and per
+mode of the primitives in the maze the successes over the runs it has, beside the paper's 9/10.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from experiments.bench.maze import summarize
+
+#: the paper's Fig. 6 result: 9 of its 10 runs found the path
+PAPER_SUCCESSES = (9, 10)
+WINDOW = 100
+
+
+def _run_entry(path: Path) -> dict[str, Any]:
+    s = summarize(path, WINDOW)
+    maze = s["maze"] or {}
+    final = maze.get("final_evaluations", {})
+    mode, rate = _maze_facts(path)
+    branch = s["branched_from"]
+    stages = {st["task"]: {
+        "state": st["state"], "episodes": st["episodes"],
+        f"first{WINDOW}_R": st[f"first{WINDOW}"]["R"], f"last{WINDOW}_R": st[f"last{WINDOW}"]["R"],
+        **({f"last{WINDOW}_turn_rad": st[f"last{WINDOW}"].get("turn_rad")}
+           if st["task"].startswith("turn") else {}),
+        **({f"last{WINDOW}_displacement_m": st[f"last{WINDOW}"].get("displacement_m")}
+           if st["task"] == "crawl" else {}),
+    } for st in s["stages"]}
+    return {
+        "run_file": str(path),
+        "seed": s["seed"],
+        "branch": None if not isinstance(branch, dict) else {
+            "source": branch.get("source"), "from_episode": branch.get("from_episode"),
+            "source_seed": branch.get("source_seed")},
+        "mode": mode,
+        "step_function": s["step_function"],
+        "complete": s["complete"],
+        "episodes": [s["episodes_done"], s["episodes_configured"]],
+        "maze_success": final.get("maze_success"),
+        "final": final.get("final"),
+        "goals": final.get("goals"),
+        "of": final.get("of"),
+        "first_goal_maze_episode": (maze.get("first_goal") or {}).get("maze_episode"),
+        f"goal_rate_last{WINDOW}": None if rate is None else round(rate, 3),
+        "calibrated_durations_s": (maze.get("calibration") or {}).get("durations"),
+        "stages": stages,
+        "primitives_in_maze": {task: v.get("effect_per_50_maze_episodes")
+                               for task, v in (maze.get("subtasks") or {}).items()},
+    }
+
+
+def _maze_facts(path: Path) -> tuple[str | None, float | None]:
+    """(the maze stage's primitives mode, the goal rate of its last WINDOW learning episodes)."""
+    from experiments.config import config_from_dict
+    from experiments.run.runfile import attr_json, open_run, table_in
+
+    with open_run(path) as f:
+        config = config_from_dict(attr_json(f, "config", {}))
+        ep = table_in(f, "episodes")
+    maze = ep[ep["task"] == b"maze"][-WINDOW:]
+    rate = float((maze["return"] >= config.maze.goal_reward).mean()) if len(maze) else None
+    return config.maze.primitives, rate
+
+
+def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
+    """The summary of run files ``paths`` (complete or not; the incomplete are listed, not
+    counted)."""
+    runs = [_run_entry(Path(p)) for p in paths]
+    modes: dict[str, dict[str, Any]] = {}
+    for r in runs:
+        m = modes.setdefault(str(r["mode"]), {"runs": 0, "successes": 0, "seeds": [],
+                                              "not_final": []})
+        if r["complete"] and r["final"]:
+            m["runs"] += 1
+            m["successes"] += bool(r["maze_success"])
+            m["seeds"].append(r["seed"])
+        else:
+            m["not_final"].append(r["run_file"])
+    return {
+        "command": command,
+        "summarized": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "paper": {"successes": PAPER_SUCCESSES[0], "runs": PAPER_SUCCESSES[1]},
+        "modes": modes,
+        "runs": runs,
+        "definitions": {
+            "maze_success": "the goal in at least half of the run's final greedy evaluations "
+                            "(experiments.analysis.maze_success; its own rule)",
+            "mode": "maze.primitives of the run's maze stage: learning (the paper's), frozen, "
+                    "fixed, reselect (docs/maze.md §8a)",
+            f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
+                                       "that reached the goal",
+        },
+    }
+
+
+def markdown(summary: dict[str, Any]) -> str:
+    """The summary as a Markdown page: the modes' counts, then one row per run."""
+    p = summary["paper"]
+    lines = ["# Paper runs: maze success", "", f"Made by `{summary['command']}` on "
+             f"{summary['summarized']}.", "", "| mode | successes | runs (seeds) | paper |",
+             "| --- | --- | --- | --- |"]
+    for mode, m in summary["modes"].items():
+        lines.append(f"| {mode} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
+                     f") | {p['successes']}/{p['runs']} (learning) |")
+    lines += ["", "| run | mode | episodes | maze success | goals | first goal (maze ep.) | "
+              f"goal rate last {WINDOW} |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    for r in summary["runs"]:
+        verdict = ("yes" if r["maze_success"] else "no") if r["final"] else "not final"
+        lines.append(f"| {Path(r['run_file']).name} | {r['mode']} | {r['episodes'][0]}/"
+                     f"{r['episodes'][1]} | {verdict} | {r['goals']} of {r['of']} | "
+                     f"{r['first_goal_maze_episode']} | {r[f'goal_rate_last{WINDOW}']} |")
+    return "\n".join(lines) + "\n"
