@@ -137,7 +137,8 @@ def preset(name: str, task: str = "crawl", episodes: int | None = None,
             fusion=FusionConfig(n_lsbh=2, n_lssp=2, alpha_r=0.5, sigma_th=0.95, tau_lsd0=1.0),
             maze=MazeConfig(max_time=2.0, subtask_durations=(
                 ("crawl", 0.4), ("turn-left", 0.4), ("turn-right", 0.4)),
-                calibration=CalibrationConfig(duration_range=(0.2, 0.4))),
+                calibration=CalibrationConfig(duration_range=(0.2, 0.4)),
+                final_evaluations=4),  # [D] tests: 4 final evaluations, not 10 (time)
             dyna=DynaConfig(n_planning=5, alpha_p=0.1, p_min=0.1, alpha_m=0.1),
             schedule=ScheduleConfig(chain_segment=0.15),  # 3-4 segments in a 0.5 s episode
         )

@@ -49,7 +49,7 @@ def test_stages_counts_and_evaluations_of_the_smoke_maze(smoke_maze: Any) -> Non
     assert maze["final_evaluations"]["episode"] == len(ep)
     assert maze["final_evaluations"]["goals"] == int(last["goal"].sum())
     assert maze["final_evaluations"]["of"] == len(last) == smoke_maze.config.maze.final_evaluations
-    assert maze["final_evaluations"]["final"] and maze["final_evaluations"]["min_goals"] == 5
+    assert maze["final_evaluations"]["final"] and maze["final_evaluations"]["min_goals"] == 2
     with open_run(smoke_maze.path) as f:
         calibration = json.loads(f.attrs["calibration"])
     assert maze["calibration"]["durations"] == {c["task"]: c["duration"] for c in calibration}

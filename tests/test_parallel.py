@@ -201,7 +201,7 @@ def test_cli_on_finished_runs_plots_and_counts(
     for p in paths:
         eps, evals = read_table(p), read_table(p, "evaluations")
         final = evals[evals["episode"] == evals["episode"].max()]
-        assert len(final) == 10
+        assert len(final) == 4  # the smoke preset's final evaluations
         greedy += 2 * int(final["goal"].sum()) >= len(final)
         maze = eps["return"][eps["task"] == b"maze"]
         k += bool(np.any(maze[-50:] >= read_config(p)["maze"]["goal_reward"]))
