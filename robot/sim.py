@@ -25,7 +25,13 @@ from robot.compiled import CompiledLoop, Steps
 from robot.contact import CONTACT_THRESHOLD, TOUCH_LOG_FLUSH
 from robot.kinematics import axis_angle, forward_kinematics, quat_to_rot, rot_to_quat
 from robot.model import BASE, Pose
-from robot.simconfig import STEP_FUNCTIONS, SimConfig, SimulationDiverged, StepReward
+from robot.simconfig import (
+    STEP_FUNCTIONS,
+    PhaseTimer,
+    SimConfig,
+    SimulationDiverged,
+    StepReward,
+)
 from robot.world import World, build_world, near_callback, reseed_ode
 
 # Also imported from here: the pose helpers (tasks/maze.py) and STEP_FUNCTIONS (lsf_cli/main.py).
@@ -80,6 +86,8 @@ class Simulator:
         #: loop: every phase, or only the world step's if not ``profile_all`` (benchmarks).
         self.profile: np.ndarray | None = None
         self.profile_all = True
+        #: None, or a profiler's hook that wraps the Python loop's calls (PhaseTimer)
+        self.phase_timer: PhaseTimer | None = None
 
     def reset(
         self, pose: str | Pose = "lying", walls: tuple[tuple[float, ...], ...] | None = None
@@ -148,8 +156,7 @@ class Simulator:
             if len(q_target) != self.n_joints:
                 raise ValueError(f"{len(q_target)} PD targets given, need {self.n_joints}")
             if isinstance(on_step, StepReward) or on_step is None:
-                self.run_rows(np.asarray(q_target, dtype=np.float64)[None, :], n_steps,
-                                    on_step)
+                self.run_rows(np.asarray(q_target, dtype=np.float64)[None, :], n_steps, on_step)
             else:  # any other per-step callable: one compiled step at a time, then it
                 self._booked(self._compiled.run(q_target, n_steps, on_step, self.profile,
                                                 self.profile_all))
@@ -161,6 +168,13 @@ class Simulator:
         loop = self.pd_joints(q_target)
         collide, near = self._space_collide, self._near
         step, empty = self._world_step, self._group_empty
+        pd_step = apply_pd
+        timer = self.phase_timer
+        if timer is not None:  # a profiler's: the same calls, timed (experiments/bench/profile.py)
+            collide, pd_step = timer.wrap("collide", collide), timer.wrap("pd", apply_pd)
+            step, empty = timer.wrap("world_step", step), timer.wrap("collide", empty)
+            if on_step is not None:
+                on_step = timer.wrap("reward", on_step)
         dt = self.dt
         log = self._touch_log
         taus = self._taus
@@ -170,7 +184,7 @@ class Simulator:
         for _ in range(n_steps):
             counters[1] = 0
             collide(None, near)
-            apply_pd(loop, kp, kd, tau_max, taus)
+            pd_step(loop, kp, kd, tau_max, taus)
             t0 = clock()
             step(dt)
             ode_s += clock() - t0

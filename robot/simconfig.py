@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any, Protocol
 
 from robot import cloop
 from robot.model import HUMANOID, Model
@@ -75,3 +76,12 @@ class StepReward:
 
     def __call__(self) -> None:
         self.python()
+
+
+class PhaseTimer(Protocol):
+    """A profiler's hook into the Python loop (Simulator.phase_timer): it gets each of the loop's
+    calls once per ``step_control`` and returns it, wrapped to time it or as it is. Phases:
+    "collide" (collision detection, emptying the contact group), "pd", "world_step", "reward"."""
+
+    def wrap(self, phase: str, fn: Callable[..., Any]) -> Callable[..., Any]: ...
+

@@ -3,72 +3,44 @@
 :class:`Profile` wraps a simulator's ``step_control``, ``step_controls`` (one action's control
 steps), ``update_contact_filter`` and ``reset`` on the instance for one episode and adds this
 thread's CPU time per phase: on the compiled loop the loop times its own phases
-(``Simulator.profile``); on the Python loop an instrumented copy of the loop (the same
-operations, so the same result bit for bit) reads the clock.
+(``Simulator.profile``); on the Python loop the profiler's hook (``Simulator.phase_timer``)
+wraps the loop's calls to read the clock around them (the same operations, so the same result
+bit for bit).
 """
 
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from robot import cloop
-from robot.contact import TOUCH_LOG_FLUSH
-from robot.sim import Simulator, StepReward, apply_pd
+from robot.sim import Simulator, StepReward
 
 SHARES = ("world_step", "collide", "pd", "reward", "learner", "record", "other")
 
 
-def _python_loop_profiled(sim: Simulator, q_target: Sequence[float], n_steps: int,
-                          on_step: Callable[[], None] | None, t: dict[str, float],
-                          all_phases: bool) -> None:
-    """Simulator.step_control's Python loop (the same operations) with each phase's thread CPU
-    time added to ``t``, or only the world step's."""
-    if isinstance(on_step, StepReward):
-        on_step = on_step.python
-    pd = sim.model.pd
-    kp, kd, tau_max = pd.kp, pd.kd, pd.tau_max
-    loop = sim.pd_joints(q_target)
-    collide, near = sim._space_collide, sim._near
-    step, empty = sim._world_step, sim._group_empty
-    dt, log, taus, counters = sim.dt, sim._touch_log, sim._taus, sim._counters
-    clock, cpu = time.perf_counter, time.thread_time
-    ode_s = 0.0
-    t0 = t1 = t4 = t5 = 0.0
-    for _ in range(n_steps):
-        if all_phases:
+class _PhaseClock:
+    """Simulator.phase_timer for the Python loop: each phase's thread CPU time added to ``t``
+    (every phase, or only the world step's)."""
+
+    def __init__(self, t: dict[str, float], all_phases: bool) -> None:
+        self.t, self.all_phases = t, all_phases
+
+    def wrap(self, phase: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        if not (self.all_phases or phase == "world_step"):
+            return fn
+        t, cpu = self.t, time.thread_time
+
+        def timed(*args: Any) -> Any:
             t0 = cpu()
-        counters[1] = 0
-        collide(None, near)
-        if all_phases:
-            t1 = cpu()
-        apply_pd(loop, kp, kd, tau_max, taus)
-        t2 = cpu()
-        w0 = clock()
-        step(dt)
-        ode_s += clock() - w0
-        t3 = cpu()
-        empty()
-        log.append(counters[1])
-        if all_phases:
-            t4 = cpu()
-        if on_step is not None:
-            on_step()
-        t["world_step"] += t3 - t2
-        if all_phases:
-            t5 = cpu()
-            t["collide"] += (t1 - t0) + (t4 - t3)
-            t["pd"] += t2 - t1
-            t["reward"] += t5 - t4
-    sim.physics_steps += n_steps
-    sim.time = sim.physics_steps * dt
-    sim.ode_seconds += ode_s
-    if len(log) > TOUCH_LOG_FLUSH:
-        sim.update_contact_filter()
-    sim._check_divergence()
+            out = fn(*args)
+            t[phase] += cpu() - t0
+            return out
+
+        return timed
 
 
 class Profile:
@@ -81,19 +53,17 @@ class Profile:
         self.t = dict.fromkeys((*SHARES, "in_step_control"), 0.0)
         sim.profile = np.zeros(len(cloop.PROFILE_SLOTS))  # filled by the compiled loop
         sim.profile_all = detailed
+        sim.phase_timer = _PhaseClock(self.t, detailed)  # the Python loop's calls, timed
 
     def __enter__(self) -> Profile:
         sim, t, clock = self.sim, self.t, time.thread_time
         step, update, rebuild = (type(sim).step_control, type(sim).update_contact_filter,
                                  type(sim).reset)
-        python_loop, detailed = sim.config.loop == "python", self.detailed
+        python_loop = sim.config.loop == "python"
 
         def step_control(q: Any, n: int, on_step: Any = None) -> None:
             t0 = clock()
-            if python_loop or sim.loop == "python":
-                _python_loop_profiled(sim, q, n, on_step, t, detailed)
-            else:
-                step(sim, q, n, on_step)
+            step(sim, q, n, on_step)  # the one loop: timed by the compiled loop or phase_timer
             t["in_step_control"] += clock() - t0
 
         def step_controls(targets: Any, n: int, on_step: Any = None) -> None:
@@ -126,6 +96,7 @@ class Profile:
     def __exit__(self, *exc: object) -> None:
         for name in ("step_control", "step_controls", "update_contact_filter", "reset"):
             vars(self.sim).pop(name, None)
+        self.sim.phase_timer = None
 
     def split(self, total: float) -> dict[str, float]:
         """CPU seconds per share; ``total`` = the episode's CPU time (recording excluded)."""
