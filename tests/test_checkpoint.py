@@ -214,6 +214,28 @@ def test_damaged_metadata_without_a_fallback_is_refused_by_name(ref: Path,
     assert out.read_bytes() == before
 
 
+def test_show_tells_a_running_run_from_an_interrupted_one(ref: Path, tmp_path: Path) -> None:
+    """A run file a writer holds open (HDF5's lock: `lsf run` or a reproduce worker) is
+    "running"; the same file released is "interrupted", with what to do."""
+    from experiments.run.status import run_status
+
+    path = start_from(ref, 24, tmp_path / "live.h5")
+    with h5py.File(path, "r+") as f:
+        f["episodes"].resize((24,))
+    assert run_status(path).startswith("interrupted at episode 24/36")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import h5py, sys, time; f = h5py.File(sys.argv[1], 'r+'); "
+         "print('open', flush=True); time.sleep(60)", str(path)],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout is not None and holder.stdout.readline().strip() == "open"
+        assert run_status(path) == "running: episode 24/36 (last checkpoint at episode 24)"
+    finally:
+        holder.kill()
+        holder.wait()
+    assert run_status(path).startswith("interrupted at episode 24/36")
+
+
 # ----------------------------------------------------------------------------- branching
 def test_branches_copy_the_source_and_repeat_bit_for_bit(ref: Path, tmp_path: Path) -> None:
     a, b = (tmp_path / f"{n}.h5" for n in "ab")

@@ -19,7 +19,6 @@ that the continuation will not be bit-identical to what the first machine comput
 
 from __future__ import annotations
 
-import fcntl
 import json
 import os
 import tempfile
@@ -39,7 +38,7 @@ from experiments.config import (
     with_legacy_values,
 )
 from experiments.run import checkpoint
-from experiments.run.runfile import inspect_run_file
+from experiments.run.runfile import held_by_writer, inspect_run_file
 from experiments.run.runfile.arithmetic import computed, continuation_notice
 from lsf import arithmetic
 from tasks.schedule import Schedule
@@ -184,19 +183,11 @@ def check_not_in_use(path: Path) -> None:
     """RunError if another process holds ``path`` open with HDF5's file lock (a writer)."""
     if not path.is_file():
         return
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError as e:
-        raise RunError(f"{path}: cannot open it ({e.strerror or e})") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except BlockingIOError:
+    if not os.access(path, os.R_OK):
+        raise RunError(f"{path}: cannot open it (permission denied)")
+    if held_by_writer(path):
         raise RunError(f"{path} is open in another process (is another `lsf run` writing "
-                       "it?); wait for it or stop it first") from None
-    except OSError:
-        pass  # no flock on this file system: HDF5 cannot lock either
-    finally:
-        os.close(fd)  # releases the probe lock
+                       "it?); wait for it or stop it first")
 
 
 def saved_config(out: Path) -> dict[str, Any] | None:

@@ -8,12 +8,13 @@ from pathlib import Path
 import h5py
 
 from experiments.run import checkpoint
-from experiments.run.runfile import inspect_run_file
+from experiments.run.runfile import held_by_writer, inspect_run_file
 
 
 def run_status(path: Path) -> str:
-    """What state the run at ``path`` is in, in one line: "complete", "interrupted at
-    episode N/M ...", or "inconsistent ..." (rows a failed write left behind), with what to do;
+    """What state the run at ``path`` is in, in one line: "complete", "running: episode N/M"
+    (a writer holds the file), "interrupted at episode N/M ...", or "inconsistent ..." (rows a
+    failed write left behind), with what to do;
     from the run file and its newest checkpoint (not verified: fast)."""
     from experiments.run.runfile import episodes_consistent, open_run
 
@@ -41,6 +42,8 @@ def run_status(path: Path) -> str:
         return f"inconsistent: {why}; --resume rebuilds the run file from the {ckpt}"
     if n >= configured and done == n:
         return f"complete ({n} episodes; {ckpt})"
+    if held_by_writer(path):
+        return f"running: episode {n}/{configured} ({ckpt})"
     if n >= configured:
         return (f"interrupted before its final checkpoint: {n} episodes recorded, {ckpt}; "
                 f"--resume redoes episodes {done + 1}-{n}")

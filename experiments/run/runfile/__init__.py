@@ -26,6 +26,7 @@ from experiments.run.runfile.reader import (
     RunFileState,
     attr_json,
     episodes_consistent,
+    held_by_writer,
     inspect_run_file,
     open_run,
     poses_in,
@@ -54,6 +55,6 @@ __all__ = [
     "EPISODE_DTYPE", "EVALUATION_DTYPE", "HDF5_SIGNATURE", "MODULE_DTYPE", "REQUIRED_TABLES",
     "SCHEMA", "SCHEMAS_READ", "SELECTION_DTYPE", "SUBTASK_DTYPE", "TABLES", "WRITER",
     "PoseRecord", "RecordError", "Recorder", "RunFileState", "RunWriteError", "attr_json",
-    "episodes_consistent", "git_commit", "inspect_run_file", "open_run",
+    "episodes_consistent", "git_commit", "held_by_writer", "inspect_run_file", "open_run",
     "poses_in", "read_config", "read_poses", "read_table", "table_in", "versions",
 ]

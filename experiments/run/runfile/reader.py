@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import fcntl
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, NamedTuple
@@ -46,6 +48,24 @@ def open_run(path: Path, mode: str = "r") -> h5py.File:
         f.close()
         raise RecordError(f"{path}: not an lsf run file (schema {SCHEMA} expected)")
     return f
+
+
+def held_by_writer(path: Path) -> bool:
+    """Whether another process holds run file ``path`` open with HDF5's file lock (a writer:
+    `lsf run`, or a worker of `lsf reproduce`). False where the file system has no flock."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return False
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        return True
+    except OSError:
+        return False  # no flock on this file system: HDF5 cannot lock either
+    finally:
+        os.close(fd)  # releases the probe lock
+    return False
 
 
 def _schema(f: h5py.File) -> str:
