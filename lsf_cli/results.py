@@ -191,7 +191,7 @@ def plot(runs: tuple[Path, ...], out: Path, figs: tuple[str, ...], gif: bool,
 @click.command("show")
 @click.argument("run_file", metavar="F.h5", type=click.Path(dir_okay=False, path_type=Path))
 def show(run_file: Path) -> None:
-    """Summarise a run file: its status (complete, interrupted, inconsistent), preset, task
+    """Summarise a run file: its status (complete, running, interrupted, inconsistent), preset, task
     sequence, LS, primitive schedule, step function, tasks with their last R, modules by LS,
     and for the maze the calibrated subtask durations and the maze success."""
     from experiments.run import checkpoint
