@@ -45,8 +45,11 @@ $(STAMP): $(REQUIREMENTS) pyproject.toml | system
 	$(PY) -m pip install -q --disable-pip-version-check --no-deps --no-build-isolation -e .
 	@$(PY) -c "import ode, numpy, scipy, h5py, click, matplotlib" && touch $@
 
+# The suite on TEST_JOBS processes (pytest-xdist; default one per core), a test file per process
+# at a time so that each module's fixtures are made once; TEST_JOBS=0 runs it in this process.
+TEST_JOBS ?= auto
 test: $(STAMP)
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -n $(TEST_JOBS) --dist loadfile
 
 # ruff on everything, then mypy on every package (its settings: pyproject.toml)
 lint: $(STAMP)

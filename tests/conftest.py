@@ -15,6 +15,7 @@ from lsf.arithmetic import set_up
 set_up()  # before numpy loads: one BLAS thread, the pinned arithmetic (lsf/arithmetic.py)
 
 import importlib  # noqa: E402  (after the arithmetic set-up)
+import os  # noqa: E402
 from collections.abc import Callable  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from pathlib import Path  # noqa: E402
@@ -36,7 +37,7 @@ RUN_FIXTURES = frozenset({"smoke_maze", "smoke_mixed", "smoke", "reference", "re
                           "pool_runs", "portable_runs"})
 #: Fixtures whose runs are separate processes started as the session starts (by their module's
 #: ``start_background_runs``), so that they run on the second core beside the other tests; the
-#: tests that use them run last.
+#: tests that use them run last. Under pytest-xdist the fixture starts them when first used.
 BACKGROUND_FIXTURES = frozenset({"portable_runs"})
 _background: list[Any] = []  # the modules whose background runs were started
 
@@ -64,14 +65,17 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
 
 
 def pytest_collection_finish(session: pytest.Session) -> None:
-    """Start the background runs of the selected tests (BACKGROUND_FIXTURES)."""
+    """Start the background runs of the selected tests (BACKGROUND_FIXTURES). Under
+    pytest-xdist (`make test`) every worker collects every test, and the cores are the
+    workers': the fixture starts the runs, in the worker that needs them."""
     if session.config.option.collectonly:
         return
     for item in session.items:
         module = getattr(item, "module", None)
         if _in_background(item) and module not in _background:
-            _background.append(module)
-            module.start_background_runs()  # type: ignore[union-attr]
+            _background.append(module)  # stopped and removed as the session finishes
+            if "PYTEST_XDIST_WORKER" not in os.environ:
+                module.start_background_runs()  # type: ignore[union-attr]
 
 
 def pytest_sessionfinish(session: pytest.Session) -> None:
