@@ -320,7 +320,6 @@ class Fusion:
         runs for T_sub(h) or until the parent task ends, learns, and updates its statistics.
         The maze's ``primitives`` mode may turn off the learning (frozen, reselect), the
         re-selection (frozen, fixed), and with both the statistics (frozen)."""
-        stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
         fc = self.config.fusion
         sub = self.states[h_space.actions[h]]
         ptask = planning_task(parent)
@@ -335,9 +334,9 @@ class Fusion:
             duration = ptask.subtask_duration(sub.task.name)
         policy = cast(MotorPolicy, b.policy)
         if learning:
-            res = policy.run_segment(sim, sub.task, rng, duration, stop)
+            res = policy.run_segment(sim, sub.task, rng, duration, parent.over)
         else:  # frozen or reselect: its current policy as it is
-            res = policy.run_segment(sim, sub.task, rng, duration, stop,
+            res = policy.run_segment(sim, sub.task, rng, duration, parent.over,
                                      tau=cast(WfDcobModule, policy).learner.tau)
         if counted:  # learning, fixed, reselect: statistics and the re-selection count
             b.stats.update(res.R, fc.alpha_r)

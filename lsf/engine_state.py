@@ -60,7 +60,7 @@ def load(state: Mapping[str, np.ndarray], states: Mapping[str, TaskState],
         st.h_spaces = [HSpace(h[0], tuple(h[1]), tuple(h[2]) if len(h) > 2 else ())
                        for h in info["h_spaces"]]
         st.recent = [(float(t), float(d), float(w)) for t, d, w in info.get("recent", [])]
-        recent_missing = "recent" not in info
+        recent_missing = recent_missing or "recent" not in info
         st.pool = [_load_module(state, i, st, learner, dyna) for i in info["pool"]]
         by_id = {b.id: b for b in st.pool}
         st.current = None if info["current"] is None else by_id[info["current"]]

@@ -39,13 +39,12 @@ def evaluate(states: Mapping[str, TaskState], sim: Simulator, seed: int, episode
     h_space = st.h_space(b.u_space)
     task = planning_task(st.task)
     parent = st.task
-    stop: Callable[[Simulator], bool] = lambda s: parent.done(s)[0]  # noqa: E731
     rng = np.random.default_rng([seed, EVAL_STREAM, episode])
     rows = []
     for i in range(n):
         where = task.evaluation_start(rng)  # a varied start (the fixed one draws nothing)
         res = policy.evaluate_episode(
-            sim, parent, rng, lambda s, h, r: greedy(s, parent, h_space, h, r, stop),
+            sim, parent, rng, lambda s, h, r: greedy(s, parent, h_space, h, r, parent.over),
             start=partial(task.start_from, where=where))
         end = "diverged" if res.diverged else getattr(parent, "end_reason", "")
         rows.append({"episode": episode, "index": i, "return": res.ret,

@@ -120,3 +120,8 @@ class Task:
         over = (sim.time - self.t_start > self.config.max_time
                 or self.sum_r < self.config.min_return)
         return over, False
+
+    def over(self, sim: Simulator) -> bool:
+        """Whether the episode is over (the first of :meth:`done`): what stops a subtask that
+        runs inside this task's episode."""
+        return self.done(sim)[0]
