@@ -228,12 +228,13 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
                           if isinstance(calibration, list) else None),
             "figures": calibration,
             "settings": maze_cfg.get("calibration"),
-            "effect": "a primitive's effect per execution as a maze action, bigger is better: the "
-              "crawl's displacement along its own heading [m], a turn's heading change in its "
-              "own direction [rad]; per window of 50 maze episodes: mean and SD",
-    "connection": "each primitive B's effect per execution as a maze action, grouped by the "
-                  "primitive executed before it in the same maze episode (start: B came first)",
-    "config_durations": dict(maze_cfg.get("subtask_durations", [])),
+            "effect": ("a primitive's effect per execution as a maze action, bigger is better: the"
+                       " crawl's displacement along its own heading [m], a turn's heading change "
+                       "in its own direction [rad]; per window of 50 maze episodes: mean and SD"),
+            "connection": ("each primitive B's effect per execution as a maze action, grouped by "
+                           "the primitive executed before it in the same maze episode (start: B "
+                           "came first)"),
+            "config_durations": dict(maze_cfg.get("subtask_durations", [])),
             "bf_grid": maze_cfg.get("bf_grid"),
             "time_out_s": maze_cfg.get("max_time"),
         },
