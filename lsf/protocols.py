@@ -1,8 +1,7 @@
 """The interfaces between the layers, as typing Protocols (checked by mypy, not at run time).
 
 - :class:`Agent`: what the runner (experiments.run.runner) drives, one episode at a time, records
-and
-  checkpoints: :class:`lsf.engine.Fusion` and :class:`lsf.single_ls.SingleLS`.
+  and checkpoints: :class:`lsf.engine.Fusion` and :class:`lsf.single_ls.SingleLS`.
 - :class:`Policy`: what a behavior module (lsf.module.BehaviorModule) holds, its learner;
   :class:`MotorPolicy` (WF-DCOB on a command space) and :class:`PlanningPolicy` (Dyna-MG on a
   space H of subtasks).

@@ -1,6 +1,5 @@
 """`lsf compare` (experiments/compare/agents.py): agents, statistics, mixed runs refused, and the
-smoke
-comparison end to end through the run pool (real runs)."""
+smoke comparison end to end through the run pool (real runs)."""
 
 from __future__ import annotations
 

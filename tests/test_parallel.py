@@ -1,6 +1,5 @@
 """Many runs at once (experiments.parallel.batch, `lsf reproduce`): a spawned process pool and a
-local
-Ray cluster each run two smoke maze seeds and write the same files; finished runs are skipped;
+local Ray cluster each run two smoke maze seeds and write the same files; finished runs are skipped;
 the maze success count; bad input to `lsf reproduce`."""
 
 from __future__ import annotations

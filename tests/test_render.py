@@ -1,6 +1,5 @@
-"""`lsf render` (experiments/analysis/render.py): an episode's recorded poses as a GIF of two
-views, from
-float64 poses (`--record-poses` before float32) and float32 ones; one-line errors."""
+"""`lsf render` (experiments/analysis/render.py): an episode's recorded poses as a GIF of two views,
+from float64 poses (`--record-poses` before float32) and float32 ones; one-line errors."""
 
 from __future__ import annotations
 

@@ -1,6 +1,5 @@
 """The maze surrogate (experiments/maze_study/surrogate.py, lsf maze surrogate; docs/maze.md): the
-real
-maze task, BFs, LS-planning module and calibration with kinematic primitives."""
+real maze task, BFs, LS-planning module and calibration with kinematic primitives."""
 
 from __future__ import annotations
 

@@ -10,8 +10,7 @@ Every figure says what it shows: its title's second line names the preset, the s
 and the runs with their seeds (:func:`experiments.analysis.runsets.caption`); curves are labelled by
 seed. :func:`plot_runs` refuses runs that must not be mixed (other step function, preset or
 task; one run twice: :func:`experiments.analysis.runsets.check_comparable`) unless ``allow_mixed``,
-which
-writes the mix into every title.
+which writes the mix into every title.
 
 Artists carry a ``gid`` naming the series: ``return:seed <s>``, ``scratch:seed <s>`` (Fig. 4);
 ``return``, ``scratch``, ``module`` (Fig. 5); ``mean``, ``band``, ``task-change``,

@@ -3,13 +3,11 @@
 ``lsf render RUN.h5 --episode N --out F.gif`` calls :func:`render_episode`. Each frame shows two
 views of the robot, drawn from its recorded poses (``poses/ep<N>`` of a run file, float64 or
 float32, every 0.1 s of simulated time) with the outlines of Fig. 7 (experiments.analysis.plots): a
-side
-view (x–z, seen from −y, following the robot) and a top view (x–y, the whole path, the base's
-trace so far, the maze's walls if any); left limbs light blue, right ones orange. The title
-carries the task, the episode (counted from 1 as the console does, and its index in the run
-file, which ``--episode`` takes), its return and R from the episodes table; each frame its time.
-Frames play in real time (10 per second of episode time, the recording's rate); ``fps`` below
-that skips frames.
+side view (x–z, seen from −y, following the robot) and a top view (x–y, the whole path, the base's
+trace so far, the maze's walls if any); left limbs light blue, right ones orange. The title carries
+the task, the episode (counted from 1 as the console does, and its index in the run file, which
+``--episode`` takes), its return and R from the episodes table; each frame its time. Frames play in
+real time (10 per second of episode time, the recording's rate); ``fps`` below that skips frames.
 """
 
 from __future__ import annotations

@@ -3,12 +3,11 @@
 :func:`run_agents` runs every (agent, seed) pair of a task with one preset, step function and
 episode budget into ``OUT/<task>-<agent>-s<seed>.h5`` (agent ``fusion`` or ``scratch-<d>dof``)
 through the run pool of ``lsf reproduce`` (experiments.parallel.pool, or Ray): resumable the same
-way
-(finished runs are skipped, the others continue from their checkpoints). Then
-experiments.compare.curves reads the run files, experiments.compare.stats gives the table
-(final R with its 95 % CI, IQM, episodes to a threshold) and experiments.compare.report draws
-the figure and writes the files. With ``--fusion-from``, experiments.compare.reuse reads the
-fusion agent's rows from the crawl stages of existing runs instead of running it.
+way (finished runs are skipped, the others continue from their checkpoints). Then
+experiments.compare.curves reads the run files, experiments.compare.stats gives the table (final R
+with its 95 % CI, IQM, episodes to a threshold) and experiments.compare.report draws the figure and
+writes the files. With ``--fusion-from``, experiments.compare.reuse reads the fusion agent's rows
+from the crawl stages of existing runs instead of running it.
 """
 
 from __future__ import annotations

@@ -2,8 +2,7 @@
 
 :func:`load_curves` reads the run files, refusing a mix as `lsf plot` does
 (experiments.analysis.runsets.check_comparable) and runs whose configs differ in anything but the
-agent
-and the seed (e.g. the budget), or a run that is not finished.
+agent and the seed (e.g. the budget), or a run that is not finished.
 """
 
 from __future__ import annotations

@@ -6,8 +6,8 @@
   episodes; ``final_R_ci95``: a 95 % confidence interval of it across seeds, a percentile
   bootstrap of the seeds from :data:`BOOTSTRAP_FROM` (5) seeds on, Student's t below that
   (``ci_method`` says which; none with one seed);
-- ``iqm``: the interquartile mean (25 % trimmed on each side) of all final-window R values of
-  all seeds;
+- ``iqm``: the interquartile mean (25 % trimmed on each side) of all final-window R values of all
+  seeds;
 - ``episodes_to_threshold``: episodes until the ``window`` (20)-episode moving mean of the
   seed-mean R first exceeds the threshold (default: half the best agent's ``final_R_mean``),
   counted from the first full window; None if it never does; per seed as well.

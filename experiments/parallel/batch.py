@@ -11,8 +11,7 @@ run and a periodic status read from the run files' rows
 
 SIGTERM, SIGINT or SIGHUP to this process stop every run after its episode in progress,
 checkpointed; a second one stops them at once (:mod:`experiments.parallel.stopping`);
-RunsInterrupted
-then carries the first signal. The maze success count is in
+RunsInterrupted then carries the first signal. The maze success count is in
 :mod:`experiments.analysis.goal_touched`.
 """
 

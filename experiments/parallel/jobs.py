@@ -55,8 +55,7 @@ class Job:
     @property
     def key(self) -> Any:
         """What the pool's tracker (experiments.parallel.pool.Tracker) is told of this job: its
-        seed;
-        a job type whose seeds may repeat in one pool gives its own key."""
+        seed; a job type whose seeds may repeat in one pool gives its own key."""
         return self.seed
 
 

@@ -2,11 +2,9 @@
 
 Each run gets a fresh process ('spawn': no ODE state inherited from a parent that simulated),
 whose body is :func:`experiments.parallel.worker.child_main`. The processes belong to this one: a
-stop
-request (:class:`experiments.parallel.stopping.StopSignals`) is forwarded to each as one SIGINT
-(the run
-finishes its episode in progress, checkpoints and stops), a second one kills them (SIGKILL);
-runs not started yet are not started; and whatever ends this loop (an error included), no
+stop request (:class:`experiments.parallel.stopping.StopSignals`) is forwarded to each as one SIGINT
+(the run finishes its episode in progress, checkpoints and stops), a second one kills them
+(SIGKILL); runs not started yet are not started; and whatever ends this loop (an error included), no
 worker outlives it. A worker whose parent dies stops by itself (see experiments.parallel.worker).
 """
 

@@ -1,12 +1,10 @@
 """Runs of `lsf reproduce` as Ray tasks: one task of one CPU per run, calling the same
 :func:`experiments.parallel.worker.run_seed` as a worker process and writing the same files (the
-output
-directory must be on a file system every node sees, at the same path).
+output directory must be on a file system every node sees, at the same path).
 
 Stop requests (:class:`experiments.parallel.stopping.StopSignals`) cancel the tasks: the first
-without
-force (Ray interrupts the task's main thread as a SIGINT would: the runner finishes the episode
-in progress, checkpoints and stops), the second with force (Ray kills the task's worker).
+without force (Ray interrupts the task's main thread as a SIGINT would: the runner finishes the
+episode in progress, checkpoints and stops), the second with force (Ray kills the task's worker).
 """
 
 from __future__ import annotations

@@ -4,8 +4,7 @@
 The first asks every run to stop after its episode in progress, checkpointed; the second, to
 stop at once (a rerun resumes from the last checkpoints). The handler only counts: the loop of
 the back end (:mod:`experiments.parallel.pool`, :mod:`experiments.parallel.ray_runs`) looks at the
-count every
-:data:`POLL` seconds and acts on it.
+count every :data:`POLL` seconds and acts on it.
 """
 
 from __future__ import annotations

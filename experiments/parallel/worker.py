@@ -1,6 +1,5 @@
 """The body of one run of `lsf reproduce`: in a worker process of :mod:`experiments.parallel.pool`,
-or in
-a Ray task (:mod:`experiments.parallel.ray_runs`).
+or in a Ray task (:mod:`experiments.parallel.ray_runs`).
 
 A worker process belongs to its parent (the process of `lsf reproduce`):
 
@@ -142,9 +141,8 @@ def watch_parent(parent_pid: int, every: float = WATCH_EVERY,
 
 def child_main(job: Job, conn: Connection, parent_pid: int) -> None:
     """A worker process of :mod:`experiments.parallel.pool`: one run. Sends ("ready", pid) on
-    ``conn``
-    once it handles stop requests, then the outcome: ("done", JobResult), ("stopped", line) or
-    ("failed", line)."""
+    ``conn`` once it handles stop requests, then the outcome: ("done", JobResult), ("stopped", line)
+    or ("failed", line)."""
     os.setpgrp()
     log = os.open(job.log, os.O_WRONLY | os.O_CREAT | os.O_APPEND, 0o644)
     os.dup2(log, 1)  # what the runner prints (its notes on signals) and any crash's last

@@ -12,9 +12,8 @@ when the maze starts at or after N, and the fields of TASK_SCOPED_FIELDS when th
 or after N.
 
 A change of machine: a resume (a branch) whose arithmetic (experiments.run.runfile.arithmetic)
-differs
-in a deciding field from the run's start (from what computed the snapshot) goes on, with a notice
-that the continuation will not be bit-identical to what the first machine computed.
+differs in a deciding field from the run's start (from what computed the snapshot) goes on, with a
+notice that the continuation will not be bit-identical to what the first machine computed.
 """
 
 from __future__ import annotations

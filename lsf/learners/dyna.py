@@ -5,14 +5,13 @@ Per action end, in this order (§5 [D]): model update -> Q(lambda) update -> que
 planning sweep -> only then choose the next action with the updated theta.
 
 Observed behaviour (the maze surrogate, experiments/maze_study/surrogate.py, docs/maze.md): the
-models
-start at F = 0 and learn by LMS, so a column F_a[:, j] reaches its full mass only after some
+models start at F = 0 and learn by LMS, so a column F_a[:, j] reaches its full mass only after some
 1/(alpha_m phi_j^2) visits of (j, a); until then planning backs theta_a(j) up towards an
-underestimate of gamma V(next). With theta starting at 0 and no reward before the goal, Dyna
-and plain Q(lambda) act identically until the first goal (nothing to plan with). Starting theta
-optimistic (``theta_init`` > 0) makes the visited look worse than the untried, and planning
-spreads that over the model, so Dyna explores the maze in far fewer episodes; fast models
-(alpha_m = 0.5) and planning steps (alpha_p = 0.5) then carry the goal back quickly.
+underestimate of gamma V(next). With theta starting at 0 and no reward before the goal, Dyna and
+plain Q(lambda) act identically until the first goal (nothing to plan with). Starting theta
+optimistic (``theta_init`` > 0) makes the visited look worse than the untried, and planning spreads
+that over the model, so Dyna explores the maze in far fewer episodes; fast models (alpha_m = 0.5)
+and planning steps (alpha_p = 0.5) then carry the goal back quickly.
 """
 
 from __future__ import annotations
