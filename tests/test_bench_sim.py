@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
@@ -148,6 +149,31 @@ def test_run_cost_says_what_it_measured_and_what_it_extrapolated() -> None:
     assert sum(s["cpu_hours"] for s in c["stages"]) == pytest.approx(c["one_run_cpu_hours"])
     text = "\n".join(cost_lines(cost))
     assert "NOT measured" in text and "quick" not in cost
+    t = c["typical"]
+    assert sum(s["typical_cpu_hours"] for s in c["stages"]) == pytest.approx(t["one_run_cpu_hours"])
+    assert t["ten_runs_cpu_hours"] == pytest.approx(10 * t["one_run_cpu_hours"])
+
+
+def test_an_episode_that_waited_for_a_core_moves_the_bound_not_the_typical_cost(
+        tmp_path: Path) -> None:
+    """Wall time counts waiting for a core (another job; a session's start): the upper bound
+    grows with it, the cost at the median episode's rate does not."""
+    import h5py
+
+    from experiments.bench.cost import run_cost
+
+    src = Path(__file__).resolve().parents[1] / "bench/results/runs/crawl-scratch-3dof-step-s0.h5"
+    run = tmp_path / "run.h5"
+    shutil.copyfile(src, run)
+    before = run_cost([run])["step"]
+    with h5py.File(run, "r+") as f:
+        rows = f["episodes"][()]
+        rows["wall_s"][-1] *= 100  # one long episode waited 99 times its work
+        f["episodes"][...] = rows
+    after = run_cost([run])["step"]
+    assert after["one_run_cpu_hours"] > 1.1 * before["one_run_cpu_hours"]
+    assert after["typical"]["one_run_cpu_hours"] == pytest.approx(
+        before["typical"]["one_run_cpu_hours"], rel=0.01)
 
 
 def test_checkpoint_cost_rewrites_a_checkpoint(tmp_path: Path) -> None:

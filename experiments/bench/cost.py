@@ -60,7 +60,8 @@ Key = tuple[str, str, str]  # task, step function, agent
 
 
 def measure(paths: Sequence[Path]) -> dict[Key, dict[str, Any]]:
-    """Per (task, step function, agent): episodes, simulated, wall and world-step seconds."""
+    """Per (task, step function, agent): episodes, simulated, wall and world-step seconds,
+    wall s per simulated s over all of them and of the median episode."""
     acc: dict[Key, dict[str, Any]] = {}
     for path in paths:
         rows, step, agent = _episodes(path)
@@ -70,15 +71,20 @@ def measure(paths: Sequence[Path]) -> dict[Key, dict[str, Any]]:
         for task in dict.fromkeys(tasks.tolist()):
             mine = rows[tasks == task]
             rec = acc.setdefault((task, step, agent), {"files": [], "episodes": 0, "sim_s": 0.0,
-                                                 "wall_s": 0.0, "ode_s": 0.0, "tail": []})
+                                                 "wall_s": 0.0, "ode_s": 0.0, "tail": [],
+                                                 "rates": []})
             rec["files"].append(str(path))
             rec["episodes"] += len(mine)
             rec["sim_s"] += float(mine["duration"].sum())
             rec["wall_s"] += float(mine["wall_s"].sum())
             rec["ode_s"] += float(mine["ode_s"].sum())
             rec["tail"] += mine["duration"][-TAIL:].tolist()
+            timed = mine[mine["duration"] > 0]
+            rec["rates"] += (timed["wall_s"] / timed["duration"]).tolist()
     for rec in acc.values():
         rec["wall_per_sim_s"] = rec["wall_s"] / rec["sim_s"]
+        # robust to the episodes that waited for a core (another job, a session's start)
+        rec["median_wall_per_sim_s"] = statistics.median(rec.pop("rates"))
         rec["outside_world_step"] = 1.0 - rec["ode_s"] / rec["wall_s"]
         rec["typical_episode_s"] = statistics.mean(rec.pop("tail"))
     return acc
@@ -109,7 +115,9 @@ def run_cost(paths: Sequence[Path], sequence: Sequence[tuple[str, int]] = PAPER_
     uses its wall s per simulated s and its typical (last 100 episodes) episode length; a stage
     not measured borrows the wall s per simulated s of a measured task with the same step
     function (crawl first) and assumes episodes as long as its time-out (an upper bound). Wall
-    time on a shared host includes waiting for a core: an upper bound on CPU time."""
+    time on a shared host includes waiting for a core: an upper bound on CPU time; the same
+    stages at the median episode's wall s per simulated s (``typical``) are not inflated by
+    the episodes that waited."""
     measured = measure(paths)
     out: dict[str, Any] = {"measured": [
         {"task": t, "step_function": s, "agent": a, **rec}
@@ -121,10 +129,12 @@ def run_cost(paths: Sequence[Path], sequence: Sequence[tuple[str, int]] = PAPER_
                          if s == step and a == agent})
         if not mine:
             continue
-        stages, total_s = [], 0.0
+        stages, total_s, typical_s = [], 0.0, 0.0
         fallback = mine.get("crawl") or next(iter(mine.values()))
         for task, n in sequence:
             rec = mine.get(task)
+            src = rec if rec is not None else fallback
+            median = src["median_wall_per_sim_s"]
             if rec is not None:
                 rate, length = rec["wall_per_sim_s"], rec["typical_episode_s"]
                 basis = (f"measured: {rec['episodes']} {task} episodes ({rec['agent']}), "
@@ -136,11 +146,16 @@ def run_cost(paths: Sequence[Path], sequence: Sequence[tuple[str, int]] = PAPER_
                          f"at the {length:g} s time-out (upper bound)")
             seconds = n * length * rate
             total_s += seconds
+            typical_s += n * length * median
             stages.append({"task": task, "episodes": n, "measured": rec is not None,
                            "wall_per_sim_s": rate, "episode_s": length,
-                           "cpu_hours": seconds / 3600, "basis": basis})
+                           "cpu_hours": seconds / 3600, "basis": basis,
+                           "median_wall_per_sim_s": median,
+                           "typical_cpu_hours": n * length * median / 3600})
         out[step] = {"stages": stages, "one_run_cpu_hours": total_s / 3600,
-                     "ten_runs_cpu_hours": RUNS_OF_REPRODUCE * total_s / 3600}
+                     "ten_runs_cpu_hours": RUNS_OF_REPRODUCE * total_s / 3600,
+                     "typical": {"one_run_cpu_hours": typical_s / 3600,
+                                 "ten_runs_cpu_hours": RUNS_OF_REPRODUCE * typical_s / 3600}}
         rates = profile_rates(profile, step) if profile is not None else {}
         if rates:  # the same episode lengths, at the profile's CPU cost per physics step
             est, cpu_s = [], 0.0
@@ -165,7 +180,8 @@ def cost_lines(cost: dict[str, Any]) -> list[str]:
         lines.append(
             f"  {m['task']:<11} {m['step_function']:<5} {m['agent']:<8}{m['episodes']:>5} ep  "
             f"{m['sim_s']:9.0f} simulated s  {m['wall_s']:9.0f} wall s  "
-            f"{m['wall_per_sim_s']:.3f} wall s / simulated s  outside the world step "
+            f"{m['wall_per_sim_s']:.3f} wall s / simulated s "
+            f"(median episode {m['median_wall_per_sim_s']:.3f})  outside the world step "
             f"{100 * m['outside_world_step']:.1f} %  "
             f"typical episode {m['typical_episode_s']:.1f} s")
     for step in ("step", "quick"):
@@ -179,6 +195,13 @@ def cost_lines(cost: dict[str, Any]) -> list[str]:
         for s in c["stages"]:
             lines.append(f"  {s['task']:<11} {s['episodes']:>5} ep  {s['cpu_hours']:6.2f} h  "
                          f"({s['basis']})")
+        t = c["typical"]
+        lines.append(f"  at the median episode's wall s per simulated s (not counting the "
+                     f"episodes that waited for a core): one run {t['one_run_cpu_hours']:.1f} "
+                     f"CPU-hours, 10 runs {t['ten_runs_cpu_hours']:.0f}")
+        for s in c["stages"]:
+            lines.append(f"    {s['task']:<11} {s['median_wall_per_sim_s']:.3f} wall s per "
+                         f"simulated s  {s['typical_cpu_hours']:6.2f} h")
         if "profile" in c:
             p = c["profile"]
             lines.append(f"  with the compiled loop's CPU cost per physics step (episode "
