@@ -216,11 +216,16 @@ def bench_connection(run_file: Path, episode: int | None, n: int, seed: int, exp
 @click.argument("run_files", metavar="RUN.h5...", nargs=-1, required=True,
                 type=click.Path(dir_okay=False, path_type=Path))
 @click.option("--out", type=click.Path(dir_okay=False, path_type=Path), required=True,
-              help="The JSON to write; the Markdown page goes beside it (.md).")
+              help="The JSON to write; the Markdown page (.md) and the figure of the maze "
+                   "stage by mode (.png, .pdf) go beside it.")
 def bench_summary(run_files: tuple[Path, ...], out: Path) -> None:
     """The maze success of HumanoidMaze runs and branches: per run its success (goals of the
     final evaluations), first goal, goal rate and primitives' figures; per mode of the
-    primitives the successes over its complete runs, beside the paper's 9/10."""
+    primitives the successes over its complete runs, beside the paper's 9/10; and a figure of
+    the maze stage by mode: goals per learning episode and each primitive's effect per
+    execution, per window of 50 maze episodes (experiments/analysis/modes.py)."""
+    from experiments.analysis.modes import make_modes_figure
+    from experiments.analysis.plots import save_figure
     from experiments.bench.maze import MazeBenchError
     from experiments.bench.paper_summary import markdown, summarize_runs
     from experiments.run.runfile import RecordError
@@ -234,9 +239,11 @@ def bench_summary(run_files: tuple[Path, ...], out: Path) -> None:
     page = markdown(summary)
     try:
         out.with_suffix(".md").write_text(page)
+        figures = save_figure(make_modes_figure(summary["runs"]), out.parent, out.stem)
     except OSError as e:
-        raise BenchCliError(f"cannot write {out.with_suffix('.md')}: {e.strerror or e}") from None
+        raise BenchCliError(f"cannot write beside {out}: {e.strerror or e}") from None
     click.echo(page)
+    click.echo(f"wrote {', '.join(map(str, figures))}")
 
 
 @bench.command("fusion")

@@ -3,6 +3,7 @@ smoke preset's maze run (tests/conftest.py: smoke_maze, made once per session)."
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import shutil
 from pathlib import Path
@@ -124,3 +125,36 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
                                        "seeds": [0], "not_final": []}}
     assert s["paper"] == {"successes": 9, "runs": 10} and "lsf bench summary" in s["command"]
     assert "| learning |" in out.with_suffix(".md").read_text()
+
+
+def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Path) -> None:
+    """A run and a frozen branch of it: the figure has each one's goals per learning episode and
+    each primitive's effect per execution, per window, as the JSON gives them."""
+    from experiments.analysis.modes import MODE_COLORS, make_modes_figure
+    from experiments.run.runner import Branch, run
+
+    branch = tmp_path / "frozen.h5"
+    config = dataclasses.replace(smoke_maze.config, seed=3, maze=dataclasses.replace(
+        smoke_maze.config.maze, primitives="frozen"))
+    run(config, branch, branch=Branch(smoke_maze.path, 32), command="pytest")
+    out = tmp_path / "summary.json"
+    res = CliRunner().invoke(cli, ["bench", "summary", str(smoke_maze.path), str(branch),
+                                   "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    assert out.with_suffix(".png").stat().st_size > 0 and out.with_suffix(".pdf").exists()
+    s = json.loads(out.read_text())
+    assert [r["mode"] for r in s["runs"]] == ["learning", "frozen"]
+    fig = make_modes_figure(s["runs"])
+    lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}
+    for r in s["runs"]:
+        name = Path(r["run_file"]).stem
+        ep = read_table(Path(r["run_file"]))
+        maze = ep[ep["task"] == b"maze"]
+        goal = lines[f"goals:{name}"]
+        assert list(goal.get_ydata()) == [float(np.mean(maze["return"] >= 10.0))]
+        assert goal.get_color() == MODE_COLORS[r["mode"]]
+        assert r["primitives_in_maze"]  # the maze ran its primitives
+        for task, windows in r["primitives_in_maze"].items():
+            assert list(lines[f"effect:{task}:{name}"].get_ydata()) == [
+                w["effect_mean"] for w in windows]
+    assert fig.get_suptitle().endswith("runs; source seeds 0; 2 runs and branches")

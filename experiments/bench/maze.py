@@ -191,6 +191,13 @@ def _effect_windows(task: str, rows: np.ndarray, maze_start: int,
     return out
 
 
+def _goal_windows(goals: np.ndarray, width: int = EFFECT_WINDOW) -> list[dict[str, Any]]:
+    """The goals of the maze's learning episodes in windows of ``width`` maze episodes."""
+    return [{"maze_episodes": [a, a + width - 1], "episodes": int(len(goals[a:a + width])),
+             "goals": int(np.count_nonzero(goals[a:a + width]))}
+            for a in range(0, len(goals), width)]
+
+
 def _subtask_table(subtasks: np.ndarray, order: list[str], maze_start: int) -> dict[str, Any]:
     """Per primitive (in ``order``, then any other): its executions as a maze action."""
     out: dict[str, Any] = {}
@@ -242,6 +249,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
             "episode": int(rows["episode"][first]), "maze_episode": first},
         "goals_learning": int(np.count_nonzero(goals)),
         "goal_rate_learning": _round(_mean(goals), 3),
+        f"goals_per_{EFFECT_WINDOW}_maze_episodes": _goal_windows(goals),
         f"goals_last{LAST_MAZE}_learning": int(np.count_nonzero(tail)),
         "mean_duration_s": _round(_mean(rows["duration"]), 2),
         "mean_actions": _round(_mean(rows["actions"].astype(float)), 1),

@@ -49,6 +49,7 @@ def _run_entry(path: Path) -> dict[str, Any]:
         f"goal_rate_last{WINDOW}": None if rate is None else round(rate, 3),
         "calibrated_durations_s": (maze.get("calibration") or {}).get("durations"),
         "stages": stages,
+        "goals_per_50_maze_episodes": maze.get("goals_per_50_maze_episodes"),
         "primitives_in_maze": {task: v.get("effect_per_50_maze_episodes")
                                for task, v in (maze.get("subtasks") or {}).items()},
     }
