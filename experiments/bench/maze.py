@@ -22,6 +22,7 @@ from experiments.analysis.curves import unchained
 from experiments.analysis.goal_touched import LAST_MAZE
 from experiments.analysis.maze_success import final_evaluations, rule_of
 from experiments.bench.learn import save_png
+from experiments.config import config_from_dict
 from experiments.run.runfile import attr_json, open_run, table_in
 
 DEFINITIONS = {
@@ -217,7 +218,7 @@ def _subtask_table(subtasks: np.ndarray, order: list[str], maze_start: int) -> d
 
 
 def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[str, Any],
-          config: dict[str, Any], calibration: Any) -> dict[str, Any]:
+          config: dict[str, Any], calibration: Any, window: int) -> dict[str, Any]:
     maze_cfg = config.get("maze", {})
     goal_reward = float(maze_cfg.get("goal_reward", 10.0))
     start = stage["first_episode"]
@@ -230,6 +231,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
     return {
         "state": stage["state"],
         "episodes": stage["episodes"],
+        "primitives": config_from_dict(config).maze.primitives,  # its own (or legacy) value
         "calibration": {
             "durations": ({c["task"]: c["duration"] for c in calibration}
                           if isinstance(calibration, list) else None),
@@ -249,6 +251,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
             "episode": int(rows["episode"][first]), "maze_episode": first},
         "goals_learning": int(np.count_nonzero(goals)),
         "goal_rate_learning": _round(_mean(goals), 3),
+        f"goal_rate_last{window}_learning": _round(_mean(goals[-window:]), 3),
         f"goals_per_{EFFECT_WINDOW}_maze_episodes": _goal_windows(goals),
         f"goals_last{LAST_MAZE}_learning": int(np.count_nonzero(tail)),
         "mean_duration_s": _round(_mean(rows["duration"]), 2),
@@ -325,7 +328,7 @@ def summarize(run_path: Path, window: int = 100) -> dict[str, Any]:
         "window": window,
         "stages": stages,
         "maze": (None if maze_stage is None else
-                 _maze(ep, evals, subtasks, maze_stage, config, attrs["calibration"])),
+                 _maze(ep, evals, subtasks, maze_stage, config, attrs["calibration"], window)),
         "wall_s": round(float(ep["wall_s"].sum()), 1),
         "simulated_s": round(float(ep["duration"].sum()), 1),
         "definitions": {**DEFINITIONS, "ended_early": DEFINITIONS["ended_early"].replace(

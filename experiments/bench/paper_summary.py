@@ -21,7 +21,6 @@ def _run_entry(path: Path) -> dict[str, Any]:
     s = summarize(path, WINDOW)
     maze = s["maze"] or {}
     final = maze.get("final_evaluations", {})
-    mode, rate = _maze_facts(path)
     branch = s["branched_from"]
     stages = {st["task"]: {
         "state": st["state"], "episodes": st["episodes"],
@@ -37,7 +36,7 @@ def _run_entry(path: Path) -> dict[str, Any]:
         "branch": None if not isinstance(branch, dict) else {
             "source": branch.get("source"), "from_episode": branch.get("from_episode"),
             "source_seed": branch.get("source_seed")},
-        "mode": mode,
+        "mode": maze.get("primitives"),
         "step_function": s["step_function"],
         "complete": s["complete"],
         "episodes": [s["episodes_done"], s["episodes_configured"]],
@@ -46,26 +45,13 @@ def _run_entry(path: Path) -> dict[str, Any]:
         "goals": final.get("goals"),
         "of": final.get("of"),
         "first_goal_maze_episode": (maze.get("first_goal") or {}).get("maze_episode"),
-        f"goal_rate_last{WINDOW}": None if rate is None else round(rate, 3),
+        f"goal_rate_last{WINDOW}": maze.get(f"goal_rate_last{WINDOW}_learning"),
         "calibrated_durations_s": (maze.get("calibration") or {}).get("durations"),
         "stages": stages,
         "goals_per_50_maze_episodes": maze.get("goals_per_50_maze_episodes"),
         "primitives_in_maze": {task: v.get("effect_per_50_maze_episodes")
                                for task, v in (maze.get("subtasks") or {}).items()},
     }
-
-
-def _maze_facts(path: Path) -> tuple[str | None, float | None]:
-    """(the maze stage's primitives mode, the goal rate of its last WINDOW learning episodes)."""
-    from experiments.config import config_from_dict
-    from experiments.run.runfile import attr_json, open_run, table_in
-
-    with open_run(path) as f:
-        config = config_from_dict(attr_json(f, "config", {}))
-        ep = table_in(f, "episodes")
-    maze = ep[ep["task"] == b"maze"][-WINDOW:]
-    rate = float((maze["return"] >= config.maze.goal_reward).mean()) if len(maze) else None
-    return config.maze.primitives, rate
 
 
 def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
