@@ -6,9 +6,8 @@
 # Every step is an lsf command that resumes from its checkpoint or skips a finished run, so this
 # script is idempotent: rerun it at the start of every session (it stops with the session).
 # Everything runs from a fixed checkout and its venv (d2566e8 for these files; CODE), whose
-# workers no refactor reaches: git clone REPO ~/lsf-runs/code && cd ~/lsf-runs/code &&
-# git checkout -B paper-runs d2566e8 && make setup. Start it niced, in the background:
-#   nohup nice -n 10 bash compute.sh >> ~/lsf-runs/pipeline.log 2>&1 &
+# workers no refactor reaches. start.sh beside this one makes that checkout on a new machine
+# and starts this script from it, niced, in the background (bash start.sh).
 # The finished files come into the repository with collect.sh beside this one.
 set -u
 RUNS=${RUNS:-$HOME/lsf-runs}
