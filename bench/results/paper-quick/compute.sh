@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
-# The compute behind these files (issues 18 and 20) on one 2-core machine, in this order: paper
-# runs of seeds 0-1; their maze branches (their stage snapshots live only on the machine that
-# ran them); then two lanes, each one core: (A) seed 2, its frozen branch, seed 4, its frozen
-# branch; (B) seed 3, its frozen branch, the comparison's scratch:3 runs of seeds 0-2.
+# The compute behind these files (issues 18 and 20) on one 2-core machine, as two lanes of one
+# core each, in this order: (A) the paper run of seed 0, its four maze branches (its stage
+# snapshot lives only on the machine that ran it), seed 2, its frozen branch, seed 4, its frozen
+# branch; (B) seed 1, its four branches, seed 3, its frozen branch, the comparison's scratch:3
+# runs of seeds 0-2. A lane goes on when its own run is done, so neither core waits for the
+# other's run (seed 1's maze episodes run to the 60 s time-out, seed 0's end sooner).
 # Every step is an lsf command that resumes from its checkpoint or skips a finished run, so this
 # script is idempotent: rerun it at the start of every session (it stops with the session).
 # Everything runs from a fixed checkout and its venv (d2566e8 for these files; CODE), whose
@@ -44,14 +46,10 @@ scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished
 }
 
 stamp "pipeline from $(git rev-parse --short HEAD)"
-paper 0,1 2 s01 || exit $?
-stamp "paper runs 0-1 complete; branches"
-export -f branch stamp; export LSF P B BSEED
-printf '%s\n' "0 learning" "1 learning" "0 frozen" "1 frozen" "0 fixed" "1 fixed" \
-  "0 reselect" "1 reselect" | xargs -P 2 -L 1 bash -c 'branch "$0" "$1" || exit 255' \
-  || exit $?
-stamp "branches of 0-1 complete; lanes"
-( paper 2 1 s2 && branch 2 frozen && paper 4 1 s4 && branch 4 frozen ) &
-( paper 3 1 s3 && branch 3 frozen && scratch 0 && scratch 1 && scratch 2 ) &
+modes() { for m in learning frozen fixed reselect; do branch "$1" "$m" || return; done; }
+( paper 0 1 s0 && modes 0 && paper 2 1 s2 && branch 2 frozen && paper 4 1 s4 \
+  && branch 4 frozen && stamp "lane A complete" ) &
+( paper 1 1 s1 && modes 1 && paper 3 1 s3 && branch 3 frozen && scratch 0 && scratch 1 \
+  && scratch 2 && stamp "lane B complete" ) &
 wait
-stamp "all complete"
+stamp "pipeline stopped (each lane says above whether it completed)"
