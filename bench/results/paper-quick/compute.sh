@@ -24,9 +24,9 @@ mkdir -p "$B" "$C"
 
 stamp() { echo "[$(date -u +%FT%TZ)] $*"; }
 
-paper() {  # paper runs of the given seeds (comma list), one process per seed up to $2
-  "$LSF" reproduce --seeds "$1" --step-function quick --preset paper --jobs "$2" \
-    --out "$P" --figures "$P/figures-$3" >> "$P/reproduce-$3.log" 2>&1
+paper() {  # paper SEED: the paper run of one seed, on one core
+  "$LSF" reproduce --seeds "$1" --step-function quick --preset paper --jobs 1 \
+    --out "$P" --figures "$P/figures-s$1" >> "$P/reproduce-s$1.log" 2>&1
 }
 
 branch() {  # branch SEED MODE: 500 maze episodes from maze-sSEED's snapshot at 3500
@@ -47,9 +47,9 @@ scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished
 
 stamp "pipeline from $(git rev-parse --short HEAD)"
 modes() { for m in learning frozen fixed reselect; do branch "$1" "$m" || return; done; }
-( paper 0 1 s0 && modes 0 && paper 2 1 s2 && branch 2 frozen && paper 4 1 s4 \
+( paper 0 && modes 0 && paper 2 && branch 2 frozen && paper 4 \
   && branch 4 frozen && stamp "lane A complete" ) &
-( paper 1 1 s1 && modes 1 && paper 3 1 s3 && branch 3 frozen && scratch 0 && scratch 1 \
+( paper 1 && modes 1 && paper 3 && branch 3 frozen && scratch 0 && scratch 1 \
   && scratch 2 && stamp "lane B complete" ) &
 wait
 stamp "pipeline stopped (each lane says above whether it completed)"
