@@ -196,18 +196,20 @@ def test_sigint_and_sighup_to_the_pid_stop_the_workers(sig: int, tmp_path: Path)
 def test_a_second_signal_stops_the_workers_at_once(tmp_path: Path) -> None:
     with reproduce(tmp_path, episodes=36) as r:
         r.wait_running()
-        # Two signals of one kind that are both pending (the process not scheduled within the
-        # 10 ms, on a loaded machine) are one; SIGINT then SIGTERM are two in any case (and
-        # Linux delivers SIGINT first): the second well before a smoke episode (~0.1 s) and its
-        # checkpoint end.
+        # The workers are held (SIGSTOP) so that no episode in progress can end, however late
+        # the second signal comes on a loaded machine: only "at once" (SIGKILL) stops them then.
+        held = workers(r.seen)
+        assert len(held) == len(SEEDS)
+        for pid in held:
+            os.kill(pid, signal.SIGSTOP)
         os.kill(r.proc.pid, signal.SIGINT)
-        time.sleep(0.01)
+        time.sleep(1.0)  # two looks of the loop (POLL 0.5 s): the first request forwarded
         os.kill(r.proc.pid, signal.SIGTERM)
         rc = r.proc.wait(20.0)
         out = r.output()
         assert rc == 128 + signal.SIGINT, out
         assert_no_process_left(r, 10.0)
-    assert "stopping the runs at once" in out
+    assert "stopping the runs at once" in out, out
 
 
 def test_workers_die_with_their_parent_on_sigkill(tmp_path: Path) -> None:
