@@ -134,11 +134,14 @@ cli.add_command(bench)
                    "lying start) or mixed (maze only: a quarter of the turn stages' episodes "
                    "chain the primitives learned so far before the stage's own, docs/maze.md "
                    "§11); with --branch, the source's.")
+@click.option("--duration-range", type=str, default=None, metavar="LO,HI",
+              help="Clamp [s] of the maze's calibrated subtask durations (the preset's: paper "
+                   "1,8; docs/maze.md §5); with --branch, the source's.")
 def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int, out: Path | None,
             preset_name: str | None, step_function: str | None, resume: bool, force: bool,
             checkpoint_every: int, record_poses: tuple[int, ...], branch_from: Path | None,
             from_episode: int | None, maze_primitives: str | None,
-            primitive_schedule: str | None) -> None:
+            primitive_schedule: str | None, duration_range: str | None) -> None:
     """Run TASK and record it to an HDF5 run file.
 
     TASK is crawl, turn-left or turn-right (one stage), or maze: the whole HumanoidMaze
@@ -209,6 +212,10 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         if primitive_schedule is not None:
             config = dataclasses.replace(config, schedule=dataclasses.replace(
                 config.schedule, primitive_schedule=primitive_schedule))
+        if duration_range is not None:
+            config = dataclasses.replace(config, maze=dataclasses.replace(
+                config.maze, calibration=dataclasses.replace(
+                    config.maze.calibration, duration_range=_duration_range(duration_range))))
     except (ValueError, TypeError) as e:
         raise UsageError(str(e)) from None
     stopped, code = "", 130
@@ -240,6 +247,18 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         click.echo(f"lsf run: {stopped}", err=True)
         sys.exit(code)
     click.echo(f"wrote {out}")
+
+
+def _duration_range(text: str) -> tuple[float, float]:
+    """``--duration-range LO,HI`` as seconds (CalibrationConfig checks 0 < LO <= HI)."""
+    try:
+        lo, hi = (float(v) for v in text.split(","))
+    except ValueError:
+        raise ValueError(f"--duration-range {text!r}: give two numbers of seconds, "
+                         "LO,HI, e.g. 0.2,8") from None
+    if not (math.isfinite(hi) and 0 < lo <= hi):
+        raise ValueError(f"--duration-range {text!r}: needs 0 < LO <= HI, finite, e.g. 0.2,8")
+    return lo, hi
 
 
 class _Terminated(Exception):  # noqa: N818

@@ -384,6 +384,28 @@ def test_a_branch_may_set_the_maze_primitives(ref: Path, tmp_path: Path) -> None
     assert len(subtasks) and not subtasks["learning"].any()
 
 
+def test_a_branch_may_set_the_duration_range(ref: Path, tmp_path: Path) -> None:
+    """--duration-range clamps the durations calibrated when the branch's maze builds H (the
+    test of the calibration's 1 s lower clamp, docs/results.md); nothing else of the maze
+    changes; a range that is not 0 < LO <= HI is refused in one line, nothing written."""
+    out = tmp_path / "d.h5"
+    res = lsf(*MAZE[:4], "--branch", ref, "--from-episode", 32, "--seed", 4, "--out", out,
+              "--duration-range", "0.05,0.1")
+    assert res.returncode == 0, res.stderr
+    got, source = read_config(out)["maze"], read_config(ref)["maze"]
+    assert source["calibration"]["duration_range"] == [0.2, 0.4]
+    assert got == {**source, "calibration": {**source["calibration"],
+                                             "duration_range": [0.05, 0.1]}}
+    with h5py.File(out, "r") as f:
+        durations = [c["duration"] for c in json.loads(f.attrs["calibration"])]
+    assert len(durations) == 3 and all(0.05 <= d <= 0.1 for d in durations), durations
+    for bad in ("0,8", "2,1", "1", "a,b", "1,inf"):
+        res = lsf(*MAZE[:4], "--branch", ref, "--from-episode", 32, "--out", tmp_path / "x.h5",
+                  "--duration-range", bad)
+        one_line_error(res, "--duration-range", "e.g. 0.2,8")
+        assert not (tmp_path / "x.h5").exists()
+
+
 # ----------------------------------------------------------------------------- configs
 def test_every_field_added_since_format_0_has_a_legacy_value() -> None:
     now = set(leaf_paths(json.loads(json.dumps(RunConfig().to_dict()))))
