@@ -128,22 +128,34 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
 
 
 def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Path) -> None:
-    """A run and a frozen branch of it: the figure has each one's goals per learning episode and
-    each primitive's effect per execution, per window, as the JSON gives them."""
+    """A run, a frozen branch of it and a learning branch with another durations' clamp: the
+    figure has each one's goals per learning episode and each primitive's effect per execution,
+    per window, as the JSON gives them; the clamp's branch is counted apart from the learning
+    mode, drawn in its colour with crosses."""
     from experiments.analysis.modes import MODE_COLORS, make_modes_figure
     from experiments.run.runner import Branch, run
+    from tasks.maze_calibration import CalibrationConfig
 
-    branch = tmp_path / "frozen.h5"
+    branch, clamp = tmp_path / "frozen.h5", tmp_path / "clamp.h5"
+    maze = smoke_maze.config.maze
     config = dataclasses.replace(smoke_maze.config, seed=3, maze=dataclasses.replace(
-        smoke_maze.config.maze, primitives="frozen"))
+        maze, primitives="frozen"))
     run(config, branch, branch=Branch(smoke_maze.path, 32), command="pytest")
+    config = dataclasses.replace(smoke_maze.config, seed=3, maze=dataclasses.replace(
+        maze, calibration=CalibrationConfig(duration_range=(0.05, 0.1))))
+    run(config, clamp, branch=Branch(smoke_maze.path, 32), command="pytest")
     out = tmp_path / "summary.json"
     res = CliRunner().invoke(cli, ["bench", "summary", str(smoke_maze.path), str(branch),
-                                   "--out", str(out)])
+                                   str(clamp), "--out", str(out)])
     assert res.exit_code == 0, res.output
     assert out.with_suffix(".png").stat().st_size > 0 and out.with_suffix(".pdf").exists()
     s = json.loads(out.read_text())
-    assert [r["mode"] for r in s["runs"]] == ["learning", "frozen"]
+    assert [r["mode"] for r in s["runs"]] == ["learning", "frozen", "learning"]
+    assert [r["variant"] for r in s["runs"]] == ["learning", "frozen",
+                                                 "learning, durations 0.05-0.1 s"]
+    assert {k: m["runs"] for k, m in s["modes"].items()} == {
+        "learning": 1, "frozen": 1, "learning, durations 0.05-0.1 s": 1}
+    assert "| clamp.h5 | learning, durations 0.05-0.1 s |" in out.with_suffix(".md").read_text()
     fig = make_modes_figure(s["runs"])
     lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}
     for r in s["runs"]:
@@ -153,8 +165,9 @@ def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Pat
         goal = lines[f"goals:{name}"]
         assert list(goal.get_ydata()) == [float(np.mean(maze["return"] >= 10.0))]
         assert goal.get_color() == MODE_COLORS[r["mode"]]
+        assert goal.get_marker() == ("o" if r["variant"] == r["mode"] else "x")
         assert r["primitives_in_maze"]  # the maze ran its primitives
         for task, windows in r["primitives_in_maze"].items():
             assert list(lines[f"effect:{task}:{name}"].get_ydata()) == [
                 w["effect_mean"] for w in windows]
-    assert fig.get_suptitle().endswith("runs; source seeds 0; 2 runs and branches")
+    assert fig.get_suptitle().endswith("runs; source seeds 0; 3 runs and branches")

@@ -4,7 +4,8 @@ branches of the four modes (learning, frozen, fixed, reselect: docs/maze.md §8a
 side by side against the paper's explanation of its failed run (a poor connection between the
 crawl and turn policies).
 
-Four panels, one line per run or branch, its colour its mode, its line style its source seed:
+Four panels, one line per run or branch, its colour its mode, its line style its source seed
+(crosses, not dots, where its durations' clamp is not its preset's: ``variant``):
 the share of maze learning episodes that reached the goal, and each primitive's effect per
 execution as a maze action (the crawl's displacement along its heading [m], a turn's heading
 change in its own direction [rad]: bigger is better), per window of 50 maze episodes. A
@@ -68,10 +69,11 @@ def make_modes_figure(runs: Sequence[Mapping[str, Any]]) -> Figure:
     for run in runs:
         name = Path(str(run["run_file"])).stem
         mode = str(run["mode"])
+        shown = str(run.get("variant") or mode)  # a clamp's test: its mode's colour, crosses
         style = dict(color=MODE_COLORS.get(mode, "tab:gray"),
                      linestyle=SEED_STYLES[seeds.index(_source_seed(run)) % len(SEED_STYLES)],
-                     marker="o", markersize=3)
-        label = f"{name}: {mode}"
+                     marker="o" if shown == mode else "x", markersize=3 if shown == mode else 5)
+        label = f"{name}: {shown}"
         windows = run.get("goals_per_50_maze_episodes") or []
         if windows:
             axes[0].plot(window_centres(windows), goal_rates(windows), gid=f"goals:{name}",

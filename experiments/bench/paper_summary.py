@@ -11,10 +11,23 @@ from pathlib import Path
 from typing import Any
 
 from experiments.bench.maze import summarize
+from experiments.config import preset
 
 #: the paper's Fig. 6 result: 9 of its 10 runs found the path
 PAPER_SUCCESSES = (9, 10)
 WINDOW = 100
+
+
+def variant(mode: str, preset_name: str | None, calibration: Any) -> str:
+    """What a run's maze is counted as: its mode, and its durations' clamp where it is not its
+    preset's (``lsf run --duration-range``: a test of the clamp, not one of the four modes)."""
+    got = (calibration or {}).get("duration_range") if isinstance(calibration, dict) else None
+    if got is None:
+        return mode
+    own = preset(preset_name or "paper", task="maze").maze.calibration.duration_range
+    if tuple(map(float, got)) == tuple(own):
+        return mode
+    return f"{mode}, durations {float(got[0]):g}-{float(got[1]):g} s"
 
 
 def _run_entry(path: Path) -> dict[str, Any]:
@@ -37,6 +50,8 @@ def _run_entry(path: Path) -> dict[str, Any]:
             "source": branch.get("source"), "from_episode": branch.get("from_episode"),
             "source_seed": branch.get("source_seed")},
         "mode": maze.get("primitives"),
+        "variant": variant(str(maze.get("primitives")), s.get("preset"),
+                           (maze.get("calibration") or {}).get("settings")),
         "step_function": s["step_function"],
         "complete": s["complete"],
         "episodes": [s["episodes_done"], s["episodes_configured"]],
@@ -60,7 +75,7 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
     runs = [_run_entry(Path(p)) for p in paths]
     modes: dict[str, dict[str, Any]] = {}
     for r in runs:
-        m = modes.setdefault(str(r["mode"]), {"runs": 0, "successes": 0, "seeds": [],
+        m = modes.setdefault(r["variant"], {"runs": 0, "successes": 0, "seeds": [],
                                               "not_final": []})
         if r["complete"] and r["final"]:
             m["runs"] += 1
@@ -79,6 +94,8 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
                             "(experiments.analysis.maze_success; its own rule)",
             "mode": "maze.primitives of the run's maze stage: learning (the paper's), frozen, "
                     "fixed, reselect (docs/maze.md §8a)",
+            "variant": "what the modes count: the mode, with the calibrated durations' clamp "
+                       "where it is not the preset's (lsf run --duration-range)",
             f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
                                        "that reached the goal",
         },
@@ -98,7 +115,7 @@ def markdown(summary: dict[str, Any]) -> str:
               f"goal rate last {WINDOW} |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for r in summary["runs"]:
         verdict = ("yes" if r["maze_success"] else "no") if r["final"] else "not final"
-        lines.append(f"| {Path(r['run_file']).name} | {r['mode']} | {r['episodes'][0]}/"
+        lines.append(f"| {Path(r['run_file']).name} | {r['variant']} | {r['episodes'][0]}/"
                      f"{r['episodes'][1]} | {verdict} | {r['goals']} of {r['of']} | "
                      f"{r['first_goal_maze_episode']} | {r[f'goal_rate_last{WINDOW}']} |")
     return "\n".join(lines) + "\n"
