@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # The compute behind these files (issues 18 and 20) on one 2-core machine, as two lanes of one
 # core each, in this order: (A) the paper run of seed 0, its four maze branches (its stage
-# snapshot lives only on the machine that ran it), seed 2, its frozen branch, seed 4, its frozen
-# branch; (B) seed 1, its four branches, seed 3, its frozen branch, the comparison's scratch:3
-# runs of seeds 0-2. A lane goes on when its own run is done, so neither core waits for the
+# snapshot lives only on the machine that ran it) and its clamp branch (learning, durations
+# clamped to 0.2-8 s), seed 2, its frozen branch, seed 4, its frozen branch; (B) seed 1, its four
+# branches and its clamp branch, seed 3, its frozen branch, the comparison's scratch:3 runs of
+# seeds 0-2. A lane goes on when its own run is done, so neither core waits for the
 # other's run (seed 1's maze episodes run to the 60 s time-out, seed 0's end sooner).
 # Every step is an lsf command that resumes from its checkpoint or skips a finished run, so this
 # script is idempotent: rerun it at the start of every session (it stops with the session).
@@ -14,6 +15,7 @@
 set -u
 RUNS=${RUNS:-$HOME/lsf-runs}
 CODE=${CODE:-$RUNS/code}
+CLAMP=${CLAMP:-$RUNS/code-clamp}
 cd "$CODE" || exit 1
 LSF=.venv/bin/lsf
 P=$RUNS/paper-quick
@@ -40,6 +42,19 @@ branch() {  # branch SEED MODE: 500 maze episodes from maze-sSEED's snapshot at 
   fi >> "$B/maze-s$seed-b3500-$mode.log" 2>&1
 }
 
+clamp() {  # clamp SEED: the learning branch of SEED, its durations' clamp 0.2-8 s, not 1-8 s
+  # (seed 0's turns ran 135-230 deg per execution at the 1 s clamp, against the 45 deg aim);
+  # from CLAMP, d2566e8 with --duration-range only (duration-range-d2566e8.patch)
+  local seed=$1 out=$B/maze-s$1-b3500-learning-d0.2-8.h5
+  if [ -e "$out" ] || [ -e "$out.ckpt" ]; then
+    (cd "$CLAMP" && .venv/bin/lsf run maze --resume --out "$out" --seed "$BSEED" \
+      --step-function quick --maze-primitives learning --duration-range 0.2,8)
+  else
+    (cd "$CLAMP" && .venv/bin/lsf run maze --branch "$P/maze-s$seed.h5" --from-episode 3500 \
+      --seed "$BSEED" --maze-primitives learning --duration-range 0.2,8 --out "$out")
+  fi >> "$B/maze-s$seed-b3500-learning-d0.2-8.log" 2>&1
+}
+
 scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished ones)
   "$LSF" compare crawl --agents scratch:3 --seeds "$1" --episodes 1000 --step-function quick \
     --jobs 1 --out "$C" >> "$C/compare-s$1.log" 2>&1
@@ -47,9 +62,9 @@ scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished
 
 stamp "pipeline from $(git rev-parse --short HEAD)"
 modes() { for m in learning frozen fixed reselect; do branch "$1" "$m" || return; done; }
-( paper 0 && modes 0 && paper 2 && branch 2 frozen && paper 4 \
+( paper 0 && modes 0 && clamp 0 && paper 2 && branch 2 frozen && paper 4 \
   && branch 4 frozen && stamp "lane A complete" ) &
-( paper 1 && modes 1 && paper 3 && branch 3 frozen && scratch 0 && scratch 1 \
+( paper 1 && modes 1 && clamp 1 && paper 3 && branch 3 frozen && scratch 0 && scratch 1 \
   && scratch 2 && stamp "lane B complete" ) &
 wait
 stamp "pipeline stopped (each lane says above whether it completed)"

@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Start (or resume) the whole compute of compute.sh in the background, at the start of a session:
-# makes RUNS/code, a checkout of REPO at the runs' fixed commit with its own venv, if it is not
-# there (a new machine), then runs compute.sh from it, niced, logging to RUNS/pipeline.log. Does
+# makes RUNS/code, a checkout of REPO at the runs' fixed commit with its own venv, and RUNS/code-clamp
+# (the same commit and one patch: the clamp branches' --duration-range), if they are not there (a new
+# machine), then runs compute.sh from RUNS/code, niced, logging to RUNS/pipeline.log. Does
 # nothing if the pipeline is already running. Each run resumes from its checkpoint (or, on a new
 # machine, starts from scratch: the runs are deterministic, so a restart is the same run).
 # usage: start.sh [REPO]   (default /work/main; RUNS default ~/lsf-runs)
@@ -10,7 +11,8 @@ RUNS=${RUNS:-$HOME/lsf-runs}
 REPO=${1:-/work/main}
 COMMIT=d2566e8  # the runs' code: every file here names it
 CODE=$RUNS/code
-if pgrep -f "$RUNS/pipeline.sh|$CODE/.venv/bin/" > /dev/null; then
+CLAMP=$RUNS/code-clamp  # d2566e8 + duration-range-d2566e8.patch: the clamp branches' code
+if pgrep -f "$RUNS/pipeline.sh|$CODE/.venv/bin/|$CLAMP/.venv/bin/" > /dev/null; then
   echo "the pipeline or one of its runs is running already (tail $RUNS/pipeline.log)"; exit 0
 fi
 mkdir -p "$RUNS"
@@ -18,6 +20,13 @@ if [ ! -x "$CODE/.venv/bin/lsf" ]; then
   [ -d "$CODE" ] || git clone -q "$REPO" "$CODE"
   (cd "$CODE" && git checkout -q -B paper-runs "$COMMIT" && make setup > "$RUNS/setup.log" 2>&1)
   echo "made $CODE at $(cd "$CODE" && git rev-parse --short HEAD) (set-up log: $RUNS/setup.log)"
+fi
+if [ ! -x "$CLAMP/.venv/bin/lsf" ]; then
+  [ -d "$CLAMP" ] || git clone -q "$REPO" "$CLAMP"
+  (cd "$CLAMP" && git checkout -q -B clamp-runs "$COMMIT" \
+    && git am -q "$REPO/bench/results/paper-quick/duration-range-d2566e8.patch" \
+    && make setup > "$RUNS/setup-clamp.log" 2>&1)
+  echo "made $CLAMP at $(cd "$CLAMP" && git rev-parse --short HEAD) (set-up log: $RUNS/setup-clamp.log)"
 fi
 # the script itself from REPO, copied once: a running bash script must not change under it
 cp "$REPO/bench/results/paper-quick/compute.sh" "$RUNS/pipeline.sh"
