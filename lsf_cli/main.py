@@ -250,7 +250,8 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
 
 
 def _duration_range(text: str) -> tuple[float, float]:
-    """``--duration-range LO,HI`` as seconds (CalibrationConfig checks 0 < LO <= HI)."""
+    """``--duration-range LO,HI`` as seconds: CalibrationConfig's bounds (0 < LO <= HI) and a
+    finite HI, refused in words that name the option."""
     try:
         lo, hi = (float(v) for v in text.split(","))
     except ValueError:

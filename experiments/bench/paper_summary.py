@@ -21,7 +21,7 @@ WINDOW = 100
 def variant(mode: str, preset_name: str | None, calibration: Any) -> str:
     """What a run's maze is counted as: its mode, and its durations' clamp where it is not its
     preset's (``lsf run --duration-range``: a test of the clamp, not one of the four modes)."""
-    got = (calibration or {}).get("duration_range") if isinstance(calibration, dict) else None
+    got = calibration.get("duration_range") if isinstance(calibration, dict) else None
     if got is None:
         return mode
     own = preset(preset_name or "paper", task="maze").maze.calibration.duration_range

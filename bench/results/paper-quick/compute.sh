@@ -31,29 +31,25 @@ paper() {  # paper SEED: the paper run of one seed, on one core
     --out "$P" --figures "$P/figures-s$1" >> "$P/reproduce-s$1.log" 2>&1
 }
 
-branch() {  # branch SEED MODE: 500 maze episodes from maze-sSEED's snapshot at 3500
-  local seed=$1 mode=$2 out=$B/maze-s$1-b3500-$2.h5
+branch() {  # branch SEED MODE [SUFFIX OPTION...]: 500 maze episodes from maze-sSEED's snapshot
+  # at 3500; with SUFFIX (a clamp branch), from CLAMP, with the lsf options after it
+  local seed=$1 mode=$2 name=maze-s$1-b3500-$2${3:-} dir=$CODE
+  shift 2
+  if [ $# -gt 0 ]; then dir=$CLAMP; shift; fi
+  local out=$B/$name.h5
   if [ -e "$out" ] || [ -e "$out.ckpt" ]; then
-    "$LSF" run maze --resume --out "$out" --seed "$BSEED" --step-function quick \
-      --maze-primitives "$mode"
+    (cd "$dir" && .venv/bin/lsf run maze --resume --out "$out" --seed "$BSEED" \
+      --step-function quick --maze-primitives "$mode" "$@")
   else
-    "$LSF" run maze --branch "$P/maze-s$seed.h5" --from-episode 3500 --seed "$BSEED" \
-      --maze-primitives "$mode" --out "$out"
-  fi >> "$B/maze-s$seed-b3500-$mode.log" 2>&1
+    (cd "$dir" && .venv/bin/lsf run maze --branch "$P/maze-s$seed.h5" --from-episode 3500 \
+      --seed "$BSEED" --maze-primitives "$mode" "$@" --out "$out")
+  fi >> "$B/$name.log" 2>&1
 }
 
-clamp() {  # clamp SEED: the learning branch of SEED, its durations' clamp 0.2-8 s, not 1-8 s
-  # (seed 0's turns ran 135-230 deg per execution at the 1 s clamp, against the 45 deg aim);
-  # from CLAMP, d2566e8 with --duration-range only (duration-range-d2566e8.patch)
-  local seed=$1 out=$B/maze-s$1-b3500-learning-d0.2-8.h5
-  if [ -e "$out" ] || [ -e "$out.ckpt" ]; then
-    (cd "$CLAMP" && .venv/bin/lsf run maze --resume --out "$out" --seed "$BSEED" \
-      --step-function quick --maze-primitives learning --duration-range 0.2,8)
-  else
-    (cd "$CLAMP" && .venv/bin/lsf run maze --branch "$P/maze-s$seed.h5" --from-episode 3500 \
-      --seed "$BSEED" --maze-primitives learning --duration-range 0.2,8 --out "$out")
-  fi >> "$B/maze-s$seed-b3500-learning-d0.2-8.log" 2>&1
-}
+# clamp SEED: the learning branch of SEED, its durations' clamp 0.2-8 s, not 1-8 s (seed 0's
+# turns ran 135-230 deg per execution at the 1 s clamp, against the 45 deg aim); from CLAMP,
+# d2566e8 with --duration-range only (duration-range-d2566e8.patch)
+clamp() { branch "$1" learning -d0.2-8 --duration-range 0.2,8; }
 
 scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished ones)
   "$LSF" compare crawl --agents scratch:3 --seeds "$1" --episodes 1000 --step-function quick \
