@@ -2,10 +2,11 @@
 # The compute behind these files (issues 18 and 20) on one 2-core machine, as two lanes of one
 # core each, in this order: (A) the paper run of seed 0, its four maze branches (its stage
 # snapshot lives only on the machine that ran it) and its clamp branch (learning, durations
-# clamped to 0.2-8 s), seed 2, its frozen branch, seed 4, its frozen branch; (B) seed 1, its four
-# branches and its clamp branch, seed 3, its frozen branch, the comparison's scratch:3 runs of
-# seeds 0-2. A lane goes on when its own run is done, so neither core waits for the
-# other's run (seed 1's maze episodes run to the 60 s time-out, seed 0's end sooner).
+# clamped to 0.2-8 s), seed 2, its frozen branch, seed 4, its frozen branch, the comparison's
+# scratch:3 run of seed 2; (B) seed 1, its four branches and its clamp branch, seed 3, its frozen
+# branch, the comparison's scratch:3 runs of seeds 0-1 (so the lanes take about as long). A lane
+# goes on when its own run is done, so neither core waits for the other's run (seed 1's maze
+# episodes run to the 60 s time-out, seed 0's end sooner).
 # Every step is an lsf command that resumes from its checkpoint or skips a finished run, so this
 # script is idempotent: rerun it at the start of every session (it stops with the session).
 # Everything runs from a fixed checkout and its venv (d2566e8 for these files; CODE), whose
@@ -51,7 +52,9 @@ branch() {  # branch SEED MODE [SUFFIX OPTION...]: 500 maze episodes from maze-s
 # d2566e8 with --duration-range only (duration-range-d2566e8.patch)
 clamp() { branch "$1" learning -d0.2-8 --duration-range 0.2,8; }
 
-scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished ones)
+scratch() {  # the comparison's scratch:3 crawl run of one seed (lsf compare skips a finished
+  # one); the two lanes may run two of these at once: each has its own run file and log, and
+  # the compare.* tables each writes in C are redone by finish.sh from all three
   "$LSF" compare crawl --agents scratch:3 --seeds "$1" --episodes 1000 --step-function quick \
     --jobs 1 --out "$C" >> "$C/compare-s$1.log" 2>&1
 }
@@ -59,8 +62,8 @@ scratch() {  # the comparison's scratch:3 crawl runs (lsf compare skips finished
 stamp "pipeline from $(git rev-parse --short HEAD)"
 modes() { for m in learning frozen fixed reselect; do branch "$1" "$m" || return; done; }
 ( paper 0 && modes 0 && clamp 0 && paper 2 && branch 2 frozen && paper 4 \
-  && branch 4 frozen && stamp "lane A complete" ) &
+  && branch 4 frozen && scratch 2 && stamp "lane A complete" ) &
 ( paper 1 && modes 1 && clamp 1 && paper 3 && branch 3 frozen && scratch 0 && scratch 1 \
-  && scratch 2 && stamp "lane B complete" ) &
+  && stamp "lane B complete" ) &
 wait
 stamp "pipeline stopped (each lane says above whether it completed)"
