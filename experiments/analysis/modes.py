@@ -42,7 +42,9 @@ def goal_rates(windows: Sequence[Mapping[str, Any]]) -> list[float]:
     return [w["goals"] / w["episodes"] for w in windows]
 
 
-def _source_seed(run: Mapping[str, Any]) -> int:
+def source_seed(run: Mapping[str, Any]) -> int:
+    """The seed of the run whose primitives the maze used: a branch's source's (the paper
+    runs' branches share one branch seed, so their own says nothing), else the run's."""
     branch = run.get("branch")
     return int(branch["source_seed"] if branch else run["seed"])
 
@@ -51,7 +53,7 @@ def caption(runs: Sequence[Mapping[str, Any]]) -> str:
     """The title's second line: the step functions, the source seeds, how many runs."""
     steps = sorted({str(r.get("step_function") or "?") for r in runs})
     names = {"quick": "QuickStep", "step": "dWorldStep"}
-    seeds = sorted({_source_seed(r) for r in runs})
+    seeds = sorted({source_seed(r) for r in runs})
     return (f"{' + '.join(names.get(s, s) for s in steps)} runs"
             f"{' (MIXED step functions)' if len(steps) > 1 else ''}; source seeds "
             f"{', '.join(map(str, seeds))}; {len(runs)} runs and branches")
@@ -65,13 +67,13 @@ def make_modes_figure(runs: Sequence[Mapping[str, Any]]) -> Figure:
 
     fig = Figure(figsize=(11, 7.5), layout="constrained")
     axes = fig.subplots(2, 2).ravel()
-    seeds = sorted({_source_seed(r) for r in runs})
+    seeds = sorted({source_seed(r) for r in runs})
     for run in runs:
         name = Path(str(run["run_file"])).stem
         mode = str(run["mode"])
         shown = str(run.get("variant") or mode)  # a clamp's test: its mode's colour, crosses
         style = dict(color=MODE_COLORS.get(mode, "tab:gray"),
-                     linestyle=SEED_STYLES[seeds.index(_source_seed(run)) % len(SEED_STYLES)],
+                     linestyle=SEED_STYLES[seeds.index(source_seed(run)) % len(SEED_STYLES)],
                      marker="o" if shown == mode else "x", markersize=3 if shown == mode else 5)
         label = f"{name}: {shown}"
         windows = run.get("goals_per_50_maze_episodes") or []

@@ -10,6 +10,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from experiments.analysis.modes import source_seed
 from experiments.bench.maze import summarize
 from experiments.config import preset
 
@@ -80,7 +81,7 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
         if r["complete"] and r["final"]:
             m["runs"] += 1
             m["successes"] += bool(r["maze_success"])
-            m["seeds"].append(r["seed"])
+            m["seeds"].append(source_seed(r))
         else:
             m["not_final"].append(r["run_file"])
     return {
@@ -94,6 +95,8 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
                             "(experiments.analysis.maze_success; its own rule)",
             "mode": "maze.primitives of the run's maze stage: learning (the paper's), frozen, "
                     "fixed, reselect (docs/maze.md §8a)",
+            "seeds": "per mode, the seed of each run whose primitives the maze used (a "
+                     "branch's source seed)",
             "variant": "what the modes count: the mode, with the calibrated durations' clamp "
                        "where it is not the preset's (lsf run --duration-range)",
             f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
@@ -106,7 +109,7 @@ def markdown(summary: dict[str, Any]) -> str:
     """The summary as a Markdown page: the modes' counts, then one row per run."""
     p = summary["paper"]
     lines = ["# Paper runs: maze success", "", f"Made by `{summary['command']}` on "
-             f"{summary['summarized']}.", "", "| mode | successes | runs (seeds) | paper |",
+             f"{summary['summarized']}.", "", "| mode | successes | runs (source seeds) | paper |",
              "| --- | --- | --- | --- |"]
     for mode, m in summary["modes"].items():
         lines.append(f"| {mode} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
