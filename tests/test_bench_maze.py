@@ -3,6 +3,7 @@ smoke preset's maze run (tests/conftest.py: smoke_maze, made once per session)."
 
 from __future__ import annotations
 
+import collections
 import dataclasses
 import json
 import shutil
@@ -121,10 +122,15 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
     final = evals[evals["episode"] == evals["episode"].max()]
     assert (run["goals"], run["of"]) == (int(final["goal"].sum()), len(final))
     assert run["maze_success"] == (2 * int(final["goal"].sum()) >= len(final))
+    ends = collections.Counter(final["end"].astype(str))
+    assert run["final_ends"] == dict(ends) and sum(ends.values()) == len(final)
     assert s["modes"] == {"learning": {"runs": 1, "successes": int(run["maze_success"]),
                                        "seeds": [0], "not_final": []}}
     assert s["paper"] == {"successes": 9, "runs": 10} and "lsf bench summary" in s["command"]
-    assert "| learning |" in out.with_suffix(".md").read_text()
+    md = out.with_suffix(".md").read_text()
+    assert "| learning |" in md
+    row = next(line for line in md.splitlines() if line.startswith(f"| {smoke_maze.path.name} |"))
+    assert all(f"{k} {n}" in row for k, n in ends.items()), row
 
 
 def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Path) -> None:

@@ -60,6 +60,8 @@ def _run_entry(path: Path) -> dict[str, Any]:
         "final": final.get("final"),
         "goals": final.get("goals"),
         "of": final.get("of"),
+        "final_ends": next((pt["ends"] for pt in maze.get("evaluations", [])
+                            if pt["episode"] == final.get("episode")), None),
         "first_goal_maze_episode": (maze.get("first_goal") or {}).get("maze_episode"),
         f"goal_rate_last{WINDOW}": maze.get(f"goal_rate_last{WINDOW}_learning"),
         "calibrated_durations_s": (maze.get("calibration") or {}).get("durations"),
@@ -97,12 +99,22 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
                     "fixed, reselect (docs/maze.md §8a)",
             "seeds": "per mode, the seed of each run whose primitives the maze used (a "
                      "branch's source seed)",
+            "final_ends": "how the final greedy evaluations ended, by Maze.end_reason: goal, "
+                          "time-out, flipped (the torso on its back), motionless (docs/maze.md "
+                          "§3)",
             "variant": "what the modes count: the mode, with the calibrated durations' clamp "
                        "where it is not the preset's (lsf run --duration-range)",
             f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
                                        "that reached the goal",
         },
     }
+
+
+def ends(counts: dict[str, int] | None) -> str:
+    """A row's end reasons, most first: "flipped 9, time-out 1"."""
+    if not counts:
+        return "-"
+    return ", ".join(f"{k} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
 def markdown(summary: dict[str, Any]) -> str:
@@ -114,11 +126,13 @@ def markdown(summary: dict[str, Any]) -> str:
     for mode, m in summary["modes"].items():
         lines.append(f"| {mode} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
                      f") | {p['successes']}/{p['runs']} (learning) |")
-    lines += ["", "| run | mode | episodes | maze success | goals | first goal (maze ep.) | "
-              f"goal rate last {WINDOW} |", "| --- | --- | --- | --- | --- | --- | --- |"]
+    lines += ["", "| run | mode | episodes | maze success | goals | final ends | first goal "
+              f"(maze ep.) | goal rate last {WINDOW} |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in summary["runs"]:
         verdict = ("yes" if r["maze_success"] else "no") if r["final"] else "not final"
         lines.append(f"| {Path(r['run_file']).name} | {r['variant']} | {r['episodes'][0]}/"
                      f"{r['episodes'][1]} | {verdict} | {r['goals']} of {r['of']} | "
+                     f"{ends(r['final_ends'])} | "
                      f"{r['first_goal_maze_episode']} | {r[f'goal_rate_last{WINDOW}']} |")
     return "\n".join(lines) + "\n"
