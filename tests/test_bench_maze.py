@@ -124,6 +124,7 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
     assert run["maze_success"] == (2 * int(final["goal"].sum()) >= len(final))
     ends = collections.Counter(final["end"].astype(str))
     assert run["final_ends"] == dict(ends) and sum(ends.values()) == len(final)
+    assert run["stuck_ends"] == summarize(smoke_maze.path)["maze"]["stuck_ends"]
     assert s["modes"] == {"learning": {"runs": 1, "successes": int(run["maze_success"]),
                                        "seeds": [0], "not_final": []}}
     assert s["paper"] == {"successes": 9, "runs": 10} and "lsf bench summary" in s["command"]
@@ -180,3 +181,22 @@ def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Pat
             assert list(lines[f"effect:{task}:{name}"].get_ydata()) == [
                 w["effect_mean"] for w in windows]
     assert fig.get_suptitle().endswith("runs; source seeds 0; 3 runs and branches")
+
+
+def test_the_stuck_ends_are_the_episodes_the_stuck_rule_ended() -> None:
+    """The episodes table has no end reason; the evaluations table has: on seed 0's paper run
+    (mostly flips, some time-outs, one goal), the rule that `stuck_ends` reads learning episodes
+    by names exactly the evaluations that ended flipped or motionless."""
+    from experiments.bench.maze import stuck_rule_ended
+
+    path = Path(__file__).resolve().parents[1] / "bench/results/paper-quick/maze-s0.h5"
+    with open_run(path) as f:
+        max_time = json.loads(f.attrs["config"])["maze"]["max_time"]
+    evals = read_table(path, "evaluations")
+    got = stuck_rule_ended(evals["goal"], evals["duration"], np.zeros(len(evals), bool), max_time)
+    stuck = np.isin(evals["end"], [b"flipped", b"motionless"])
+    assert 0 < stuck.sum() < len(evals) and np.array_equal(got, stuck)
+    s = summarize(path)["maze"]["stuck_ends"]
+    assert s["episodes"] == sum(s["per_50_maze_episodes"]) == sum(
+        p["episodes"] for p in s["by_last_actions"]) > 0
+    assert s["flipped_before_stuck_time"] <= s["episodes"]

@@ -52,6 +52,12 @@ DEFINITIONS = {
               "own direction [rad]; per window of 50 maze episodes: mean and SD",
     "connection": "each primitive B's effect per execution as a maze action, grouped by the "
                   "primitive executed before it in the same maze episode (start: B came first)",
+    "stuck_ends": "maze learning episodes that the stuck rule ended (the torso on its back, "
+                  "or motionless for stuck_time, 30 s): neither the goal nor the time-out nor "
+                  "diverged (the episodes table has no end reason); flipped_before_stuck_time: "
+                  "those shorter than stuck_time, which only a flip can end; by_last_actions: "
+                  "by the episode's last two actions (the last ran when it stuck; start: it was "
+                  "the first)",
     "config_durations": "MazeConfig.subtask_durations: the durations of the 'fixed' "
                         "calibration rule (the calibrated rule replaces them when H is built)",
     "evaluation episode": "episodes of the sequence done before the evaluation point; "
@@ -199,6 +205,46 @@ def _goal_windows(goals: np.ndarray, width: int = EFFECT_WINDOW) -> list[dict[st
             for a in range(0, len(goals), width)]
 
 
+def stuck_rule_ended(goal: np.ndarray, duration: np.ndarray, diverged: np.ndarray,
+                     max_time: float) -> np.ndarray:
+    """Per maze episode, whether the stuck rule ended it (flipped or motionless): neither the
+    goal, nor the time-out (which ends at the first action boundary at or past ``max_time``),
+    nor a diverged simulation."""
+    return ~goal.astype(bool) & (duration < max_time) & ~diverged.astype(bool)
+
+
+def _stuck_ends(rows: np.ndarray, goals: np.ndarray, subtasks: np.ndarray, max_time: float,
+                stuck_time: float, width: int = EFFECT_WINDOW) -> dict[str, Any]:
+    """The maze learning episodes that the stuck rule ended (docs/maze.md §3), read from the
+    episodes table, which has no end reason: neither the goal nor the time-out (a time-out
+    ends at the first action boundary at or past ``max_time``), nor diverged. Before
+    ``stuck_time`` only "flipped" can end one. Per window of ``width`` maze episodes, and by the
+    episode's last two actions: the last one ran when the robot was found stuck."""
+    stuck = stuck_rule_ended(goals, rows["duration"], rows["diverged"], max_time)
+    episodes = rows["episode"][stuck]
+    e = subtasks["episode"]
+    last = np.flatnonzero(np.r_[e[1:] != e[:-1], True]) if len(e) else np.zeros(0, int)
+    by_episode = dict(zip(subtasks["episode"][last].tolist(), last.tolist(), strict=True))
+    tasks = subtasks["task"].astype(str)
+    pairs: dict[tuple[str, str], int] = {}
+    for e in episodes.tolist():
+        i = by_episode.get(e)
+        if i is None:
+            continue
+        first = i == 0 or subtasks["episode"][i - 1] != e
+        key = ("start" if first else str(tasks[i - 1]), str(tasks[i]))
+        pairs[key] = pairs.get(key, 0) + 1
+    return {
+        "episodes": int(stuck.sum()),
+        "share": _round(_mean(stuck), 3),
+        "flipped_before_stuck_time": int(np.count_nonzero(stuck & (rows["duration"] < stuck_time))),
+        f"per_{width}_maze_episodes": [int(stuck[a:a + width].sum())
+                                       for a in range(0, len(stuck), width)],
+        "by_last_actions": [{"before": a, "last": b, "episodes": n} for (a, b), n in
+                            sorted(pairs.items(), key=lambda kv: (-kv[1], kv[0]))],
+    }
+
+
 def _subtask_table(subtasks: np.ndarray, order: list[str], maze_start: int) -> dict[str, Any]:
     """Per primitive (in ``order``, then any other): its executions as a maze action."""
     out: dict[str, Any] = {}
@@ -256,6 +302,8 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
         f"goals_last{LAST_MAZE}_learning": int(np.count_nonzero(tail)),
         "mean_duration_s": _round(_mean(rows["duration"]), 2),
         "mean_actions": _round(_mean(rows["actions"].astype(float)), 1),
+        "stuck_ends": _stuck_ends(rows, goals, subtasks, float(maze_cfg.get("max_time", 60.0)),
+                                  float(maze_cfg.get("stuck_time", 30.0))),
         "evaluations": _evaluation_points(evals, start),
         "final_evaluations": {
             "episode": final.episode,
@@ -360,6 +408,11 @@ def summary_lines(s: dict[str, Any]) -> list[str]:
                                         f"at episode {fg['episode']} (maze episode "
                                         f"{fg['maze_episode']})")
                      + f"; {m['final_evaluations']['describe']}")
+        st = m["stuck_ends"]
+        top = st["by_last_actions"][:1]
+        lines.append(f"  stuck ends {st['episodes']} of {m['episodes']} learning episodes"
+                     + (f", most after {top[0]['before']} -> {top[0]['last']} "
+                        f"({top[0]['episodes']})" if top else ""))
         if m["connection"]:
             lines.append("  connection while learning (B's mean effect by the subtask before it):")
             lines += [f"    {c['before']:>10} -> {c['after']:<10} {c['effect_mean']:+.3f} "

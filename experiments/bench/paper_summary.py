@@ -62,6 +62,7 @@ def _run_entry(path: Path) -> dict[str, Any]:
         "of": final.get("of"),
         "final_ends": next((pt["ends"] for pt in maze.get("evaluations", [])
                             if pt["episode"] == final.get("episode")), None),
+        "stuck_ends": maze.get("stuck_ends"),
         "first_goal_maze_episode": (maze.get("first_goal") or {}).get("maze_episode"),
         f"goal_rate_last{WINDOW}": maze.get(f"goal_rate_last{WINDOW}_learning"),
         "calibrated_durations_s": (maze.get("calibration") or {}).get("durations"),
@@ -102,6 +103,8 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
             "final_ends": "how the final greedy evaluations ended, by Maze.end_reason: goal, "
                           "time-out, flipped (the torso on its back), motionless (docs/maze.md "
                           "§3)",
+            "stuck_ends": "the maze learning episodes the stuck rule ended, mostly flips "
+                          "(lsf bench maze's stuck_ends)",
             "variant": "what the modes count: the mode, with the calibrated durations' clamp "
                        "where it is not the preset's (lsf run --duration-range)",
             f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
@@ -117,6 +120,15 @@ def ends(counts: dict[str, int] | None) -> str:
     return ", ".join(f"{k} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
+def stuck(ends: dict[str, Any] | None) -> str:
+    """A row's stuck ends: "354 (0.708; turn-right -> turn-left 163)"."""
+    if not ends:
+        return "-"
+    top = ends["by_last_actions"][0] if ends["by_last_actions"] else None
+    pair = f"; {top['before']} -> {top['last']} {top['episodes']}" if top else ""
+    return f"{ends['episodes']} ({ends['share']}{pair})"
+
+
 def markdown(summary: dict[str, Any]) -> str:
     """The summary as a Markdown page: the modes' counts, then one row per run."""
     p = summary["paper"]
@@ -127,12 +139,13 @@ def markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {mode} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
                      f") | {p['successes']}/{p['runs']} (learning) |")
     lines += ["", "| run | mode | episodes | maze success | goals | final ends | first goal "
-              f"(maze ep.) | goal rate last {WINDOW} |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+              f"(maze ep.) | goal rate last {WINDOW} | stuck (learning; most after) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in summary["runs"]:
         verdict = ("yes" if r["maze_success"] else "no") if r["final"] else "not final"
         lines.append(f"| {Path(r['run_file']).name} | {r['variant']} | {r['episodes'][0]}/"
                      f"{r['episodes'][1]} | {verdict} | {r['goals']} of {r['of']} | "
                      f"{ends(r['final_ends'])} | "
-                     f"{r['first_goal_maze_episode']} | {r[f'goal_rate_last{WINDOW}']} |")
+                     f"{r['first_goal_maze_episode']} | {r[f'goal_rate_last{WINDOW}']} | "
+                     f"{stuck(r['stuck_ends'])} |")
     return "\n".join(lines) + "\n"
