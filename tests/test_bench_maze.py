@@ -139,7 +139,7 @@ def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Pat
     figure has each one's goals per learning episode and each primitive's effect per execution,
     per window, as the JSON gives them; the clamp's branch is counted apart from the learning
     mode, drawn in its colour with crosses."""
-    from experiments.analysis.modes import MODE_COLORS, make_modes_figure
+    from experiments.analysis.modes import MODE_COLORS, OWN_ALPHA, make_modes_figure
     from experiments.run.runner import Branch, run
     from tasks.maze_calibration import CalibrationConfig
 
@@ -176,6 +176,11 @@ def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Pat
         assert list(goal.get_ydata()) == [float(np.mean(maze["return"] >= 10.0))]
         assert goal.get_color() == MODE_COLORS[r["mode"]]
         assert goal.get_marker() == ("o" if r["variant"] == r["mode"] else "x")
+        assert goal.get_alpha() == (1.0 if r["branch"] else OWN_ALPHA)
+        windows = r["goals_per_50_maze_episodes"]
+        stuck = r["stuck_ends"]["per_50_maze_episodes"]
+        assert list(lines[f"stuck:{name}"].get_ydata()) == [
+            n / w["episodes"] for n, w in zip(stuck, windows, strict=True)]
         assert r["primitives_in_maze"]  # the maze ran its primitives
         for task, windows in r["primitives_in_maze"].items():
             assert list(lines[f"effect:{task}:{name}"].get_ydata()) == [

@@ -4,15 +4,17 @@ branches of the four modes (learning, frozen, fixed, reselect: docs/maze.md §8a
 side by side against the paper's explanation of its failed run (a poor connection between the
 crawl and turn policies).
 
-Four panels, one line per run or branch, its colour its mode, its line style its source seed
-(crosses, not dots, where its durations' clamp is not its preset's: ``variant``):
-the share of maze learning episodes that reached the goal, and each primitive's effect per
-execution as a maze action (the crawl's displacement along its heading [m], a turn's heading
-change in its own direction [rad]: bigger is better), per window of 50 maze episodes. A
-primitive that gets worse while it serves shows as a falling effect line.
+Five panels and the legend, one line per run or branch, its colour its mode, its line style
+its source seed (crosses, not dots, where its durations' clamp is not its preset's: ``variant``;
+a run's own maze stage paler than the branches, so that it and its seed's learning branch
+differ): the share of maze learning episodes that reached the goal, the share the stuck rule
+ended (``stuck_ends``: mostly flips), and each primitive's effect per execution as a maze action
+(the crawl's displacement along its heading [m], a turn's heading change in its own direction
+[rad]: bigger is better), per window of 50 maze episodes. A primitive that gets worse while it
+serves shows as a falling effect line.
 
-Artists carry a ``gid``: ``goals:<run>`` and ``effect:<task>:<run>``, ``<run>`` the run file's
-stem.
+Artists carry a ``gid``: ``goals:<run>``, ``stuck:<run>`` and ``effect:<task>:<run>``,
+``<run>`` the run file's stem.
 """
 
 from __future__ import annotations
@@ -27,6 +29,7 @@ if TYPE_CHECKING:
 MODE_COLORS = {"learning": "tab:blue", "frozen": "tab:orange", "fixed": "tab:green",
                "reselect": "tab:red"}
 SEED_STYLES = ("-", "--", ":", "-.")
+OWN_ALPHA = 0.45  # a run's own maze stage, beside its source seed's learning branch
 PRIMITIVES = ("crawl", "turn-left", "turn-right")
 UNITS = {"crawl": "displacement per execution [m]", "turn-left": "heading change [rad]",
          "turn-right": "heading change [rad]"}
@@ -60,13 +63,14 @@ def caption(runs: Sequence[Mapping[str, Any]]) -> str:
 
 
 def make_modes_figure(runs: Sequence[Mapping[str, Any]]) -> Figure:
-    """The four panels from summary run entries (keys ``run_file``, ``mode``, ``seed``,
-    ``branch``, ``step_function``, ``goals_per_50_maze_episodes``, ``primitives_in_maze``);
-    a run without a maze stage draws no line."""
+    """The five panels from summary run entries (keys ``run_file``, ``mode``, ``seed``,
+    ``branch``, ``step_function``, ``goals_per_50_maze_episodes``, ``stuck_ends``,
+    ``primitives_in_maze``); a run without a maze stage draws no line."""
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(11, 7.5), layout="constrained")
-    axes = fig.subplots(2, 2).ravel()
+    fig = Figure(figsize=(15, 7.5), layout="constrained")
+    grid = fig.subplots(2, 3).ravel()
+    axes, legend_ax = [grid[0], grid[1], grid[3], grid[4], grid[5]], grid[2]
     seeds = sorted({source_seed(r) for r in runs})
     for run in runs:
         name = Path(str(run["run_file"])).stem
@@ -74,26 +78,35 @@ def make_modes_figure(runs: Sequence[Mapping[str, Any]]) -> Figure:
         shown = str(run.get("variant") or mode)  # a clamp's test: its mode's colour, crosses
         style = dict(color=MODE_COLORS.get(mode, "tab:gray"),
                      linestyle=SEED_STYLES[seeds.index(source_seed(run)) % len(SEED_STYLES)],
-                     marker="o" if shown == mode else "x", markersize=3 if shown == mode else 5)
+                     marker="o" if shown == mode else "x", markersize=3 if shown == mode else 5,
+                     alpha=1.0 if run.get("branch") else OWN_ALPHA)
         label = f"{name}: {shown}"
         windows = run.get("goals_per_50_maze_episodes") or []
         if windows:
             axes[0].plot(window_centres(windows), goal_rates(windows), gid=f"goals:{name}",
                          label=label, **style)
-        for ax, task in zip(axes[1:], PRIMITIVES, strict=True):
+            stuck = (run.get("stuck_ends") or {}).get("per_50_maze_episodes")
+            if stuck:
+                axes[1].plot(window_centres(windows), [n / w["episodes"] for n, w in
+                                                       zip(stuck, windows, strict=True)],
+                             gid=f"stuck:{name}", **style)
+        for ax, task in zip(axes[2:], PRIMITIVES, strict=True):
             eff = (run.get("primitives_in_maze") or {}).get(task) or []
             if eff:
                 ax.plot(window_centres(eff), [w["effect_mean"] for w in eff],
                         gid=f"effect:{task}:{name}", **style)
     axes[0].set_title("goals per maze learning episode")
-    axes[0].set_ylim(-0.03, 1.03)
-    for ax, task in zip(axes[1:], PRIMITIVES, strict=True):
+    axes[1].set_title("maze learning episodes ended stuck (mostly flipped)")
+    for ax in axes[:2]:
+        ax.set_ylim(-0.03, 1.03)
+    for ax, task in zip(axes[2:], PRIMITIVES, strict=True):
         ax.set_title(f"{task} as a maze action")
         ax.set_ylabel(UNITS[task])
     for ax in axes:
         ax.set_xlabel("maze episode (window of 50)")
         ax.grid(alpha=0.3)
+    legend_ax.axis("off")
     if axes[0].lines:
-        axes[0].legend(fontsize=7)
+        legend_ax.legend(*axes[0].get_legend_handles_labels(), loc="center", fontsize=8)
     fig.suptitle(f"The maze stage by mode of the primitives\n{caption(runs)}")
     return fig
