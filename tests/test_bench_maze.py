@@ -136,9 +136,9 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
 
 def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Path) -> None:
     """A run, a frozen branch of it and a learning branch with another durations' clamp: the
-    figure has each one's goals per learning episode and each primitive's effect per execution,
-    per window, as the JSON gives them; the clamp's branch is counted apart from the learning
-    mode, drawn in its colour with crosses."""
+    figure has each one's goals and stuck ends per learning episode and each primitive's effect
+    per execution, per window, as the JSON gives them (a run's own maze stage paler); the
+    clamp's branch is counted apart from the learning mode, drawn in its colour with crosses."""
     from experiments.analysis.modes import MODE_COLORS, OWN_ALPHA, make_modes_figure
     from experiments.run.runner import Branch, run
     from tasks.maze_calibration import CalibrationConfig
@@ -190,8 +190,8 @@ def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Pat
 
 def test_the_stuck_ends_are_the_episodes_the_stuck_rule_ended() -> None:
     """The episodes table has no end reason; the evaluations table has: on seed 0's paper run
-    (mostly flips, some time-outs, one goal), the rule that `stuck_ends` reads learning episodes
-    by names exactly the evaluations that ended flipped or motionless."""
+    (mostly flips, some time-outs, one goal), the rule by which `stuck_ends` reads the learning
+    episodes picks out exactly the evaluations that ended flipped or motionless."""
     from experiments.bench.maze import stuck_rule_ended
 
     path = Path(__file__).resolve().parents[1] / "bench/results/paper-quick/maze-s0.h5"

@@ -222,16 +222,16 @@ def _stuck_ends(rows: np.ndarray, goals: np.ndarray, subtasks: np.ndarray, max_t
     episode's last two actions: the last one ran when the robot was found stuck."""
     stuck = stuck_rule_ended(goals, rows["duration"], rows["diverged"], max_time)
     episodes = rows["episode"][stuck]
-    e = subtasks["episode"]
-    last = np.flatnonzero(np.r_[e[1:] != e[:-1], True]) if len(e) else np.zeros(0, int)
-    by_episode = dict(zip(subtasks["episode"][last].tolist(), last.tolist(), strict=True))
+    of = subtasks["episode"]  # the episode of each execution, in order
+    last = np.flatnonzero(np.r_[of[1:] != of[:-1], True]) if len(of) else np.zeros(0, int)
+    last_of = dict(zip(of[last].tolist(), last.tolist(), strict=True))  # episode: its last row
     tasks = subtasks["task"].astype(str)
     pairs: dict[tuple[str, str], int] = {}
-    for e in episodes.tolist():
-        i = by_episode.get(e)
+    for episode in episodes.tolist():
+        i = last_of.get(episode)
         if i is None:
             continue
-        first = i == 0 or subtasks["episode"][i - 1] != e
+        first = i == 0 or of[i - 1] != episode
         key = ("start" if first else str(tasks[i - 1]), str(tasks[i]))
         pairs[key] = pairs.get(key, 0) + 1
     return {

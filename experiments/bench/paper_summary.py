@@ -120,13 +120,13 @@ def ends(counts: dict[str, int] | None) -> str:
     return ", ".join(f"{k} {n}" for k, n in sorted(counts.items(), key=lambda kv: -kv[1]))
 
 
-def stuck(ends: dict[str, Any] | None) -> str:
+def stuck(stuck_ends: dict[str, Any] | None) -> str:
     """A row's stuck ends: "354 (0.708; turn-right -> turn-left 163)"."""
-    if not ends:
+    if not stuck_ends:
         return "-"
-    top = ends["by_last_actions"][0] if ends["by_last_actions"] else None
-    pair = f"; {top['before']} -> {top['last']} {top['episodes']}" if top else ""
-    return f"{ends['episodes']} ({ends['share']}{pair})"
+    pairs = stuck_ends["by_last_actions"]
+    top = f"; {pairs[0]['before']} -> {pairs[0]['last']} {pairs[0]['episodes']}" if pairs else ""
+    return f"{stuck_ends['episodes']} ({stuck_ends['share']}{top})"
 
 
 def markdown(summary: dict[str, Any]) -> str:
