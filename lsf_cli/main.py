@@ -152,6 +152,7 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
     """
     from experiments.run.resume import with_source_sections
     from experiments.run.runner import (
+        AlreadyComplete,
         Branch,
         Interrupted,
         Progress,
@@ -223,6 +224,9 @@ def run_cmd(task: str, ls: str, dof: int | None, episodes: int | None, seed: int
         run(config, out, resume=resume, force=force, checkpoint_every=checkpoint_every,
             command=" ".join(["lsf", *sys.argv[1:]]), progress=Progress(config.episodes),
             record_poses=record_poses, notify=click.echo, branch=branch)
+    except AlreadyComplete as e:
+        click.echo(str(e))
+        return
     except Interrupted as e:
         stopped, code = str(e), e.exit_code
     except KeyboardInterrupt:  # Ctrl-C before the runner took SIGINT over

@@ -340,6 +340,22 @@ def test_branch_refusals(ref: Path, tmp_path: Path) -> None:
     assert not out.exists() and not checkpoint.exists(out)
 
 
+def test_resume_refuses_a_branch_copied_without_its_checkpoint(ref: Path,
+                                                               tmp_path: Path) -> None:
+    """Without its checkpoint a branch could only start again from episode 0, as a run of its
+    own (not its source's first episodes): refused, naming the branch to make again."""
+    branch = run(preset("smoke", task="maze", seed=3), tmp_path / "b.h5",
+                 branch=Branch(ref, 32), command="pytest")
+    out = tmp_path / "copy.h5"
+    shutil.copyfile(branch, out)
+    with h5py.File(out, "r+") as f:
+        f["episodes"].resize((34,))
+    before = out.read_bytes()
+    one_line_error(lsf(*MAZE[:4], "--seed", 3, "--out", out, "--resume"),
+                   "its 34 episodes have no checkpoint", f"--branch {ref} --from-episode 32")
+    assert out.read_bytes() == before and not checkpoint.exists(out)
+
+
 def test_a_branch_may_change_what_only_later_stages_use(ref: Path, tmp_path: Path) -> None:
     """Maze options may differ for a branch taken at or before the maze's start; options
     that shaped the first episodes may not."""

@@ -366,10 +366,14 @@ def test_resume_rebuilds_a_damaged_or_missing_run_file(reference: tuple[Path, fl
     assert_same_run(out, ref)
 
 
-def test_resume_without_a_checkpoint_restarts_from_episode_0(reference: tuple[Path, float],
-                                                             tmp_path: Path) -> None:
+def test_resume_without_a_checkpoint_or_an_episode_restarts_from_episode_0(
+        reference: tuple[Path, float], tmp_path: Path) -> None:
+    """A run file with no episode and no checkpoint has nothing to lose: resume starts it, and
+    the run is the reference's (a copy that holds episodes: the test above)."""
     ref, _ = reference
     out = copy_run(ref, tmp_path / "n.h5", with_checkpoint=False)
+    with h5py.File(out, "r+") as f:
+        f["episodes"].resize((0,))
     res = CliRunner().invoke(cli, [*SMOKE, "--out", str(out), "--resume"])
     assert res.exit_code == 0, res.output
     assert "restarting it from episode 0" in res.stdout
@@ -550,6 +554,33 @@ def test_resume_refuses_a_file_it_cannot_continue(reference: tuple[Path, float],
         needle = "no checkpoint"
     before = out.read_bytes()
     one_line_error(CliRunner().invoke(cli, [*SMOKE, "--out", str(out), "--resume"]), needle)
+    assert out.read_bytes() == before and not checkpoint.checkpoint_path(out).exists()
+
+
+def test_resume_leaves_a_complete_copy_without_its_checkpoint_as_it_is(
+        reference: tuple[Path, float], tmp_path: Path) -> None:
+    """A run file copied without its checkpoint (a committed result, an archive) is never run
+    again over itself: `lsf run --resume` and `lsf reproduce`'s worker say it is complete and
+    change nothing; asked for more episodes than it holds, resume refuses in one line."""
+    from experiments.parallel.jobs import Job
+    from experiments.parallel.worker import run_seed
+    from experiments.run.status import run_status
+
+    ref, _ = reference
+    out = copy_run(ref, tmp_path / "copy.h5", with_checkpoint=False)
+    before = out.read_bytes()
+    res = CliRunner().invoke(cli, [*SMOKE, "--out", str(out), "--resume"])
+    assert res.exit_code == 0, res.output
+    assert f"{out} is complete (8 episodes; no checkpoint beside it): nothing to run" \
+        in res.output and "wrote" not in res.output
+    assert run_status(out) == "complete (8 episodes; no checkpoint)"
+    job = Job(seed=0, path=str(out), preset_name="smoke", task="crawl", episodes=None,
+              step_function="step", checkpoint_every=2, command="pytest")
+    assert run_seed(job).episodes == 8
+    assert "nothing to run" in job.log.read_text()
+    one_line_error(CliRunner().invoke(cli, [*SMOKE, "--episodes", "10", "--out", str(out),
+                                            "--resume"]),
+                   "its 8 episodes have no checkpoint", "--force runs it again")
     assert out.read_bytes() == before and not checkpoint.checkpoint_path(out).exists()
 
 

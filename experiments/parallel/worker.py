@@ -73,7 +73,7 @@ def run_seed(job: Job, early: EarlyStop | None = None) -> JobResult:
     """Run (or resume) one seed's run; its episode lines go to ``job.log``. Raises RunStopped
     (stopped on request, checkpointed) or WorkerError (the run's error, one line)."""
     os.environ.update(BLAS_ENV)
-    from experiments.run.runner import Progress, run
+    from experiments.run.runner import AlreadyComplete, Progress, run
 
     path = Path(job.path)
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -101,6 +101,8 @@ def run_seed(job: Job, early: EarlyStop | None = None) -> JobResult:
             run(config, path, resume=True, checkpoint_every=job.checkpoint_every,
                 command=job.command, progress=after_episode,
                 notify=lambda note: write(f"# {note}"))  # e.g. a resume on other arithmetic
+        except AlreadyComplete as e:  # a complete copy without its checkpoint: as it is
+            write(f"# {e}")
         except RunStopped:
             log.write("# stopped before it started\n")
             raise

@@ -11,6 +11,11 @@ shaped none of them: the seed, the episode count, the stages after N, the maze-o
 when the maze starts at or after N, and the fields of TASK_SCOPED_FIELDS when their tasks start at
 or after N.
 
+A run file without its checkpoint (a copy: a committed result, an archive; a live run writes its
+checkpoint before its run file) cannot be continued: ``--resume`` leaves a complete one as it
+is ("nothing to run") and refuses one with episodes to run, rather than run it again from
+episode 0 over the copy (``--force`` does that, on request).
+
 A change of machine: a resume (a branch) whose arithmetic (experiments.run.runfile.arithmetic)
 differs in a deciding field from the run's start (from what computed the snapshot) goes on, with a
 notice that the continuation will not be bit-identical to what the first machine computed.
@@ -37,7 +42,7 @@ from experiments.config import (
     with_legacy_values,
 )
 from experiments.run import checkpoint
-from experiments.run.runfile import held_by_writer, inspect_run_file
+from experiments.run.runfile import attr_json, held_by_writer, inspect_run_file, open_run
 from experiments.run.runfile.arithmetic import computed, continuation_notice
 from lsf import arithmetic
 from tasks.schedule import Schedule
@@ -52,6 +57,10 @@ class RunError(ValueError):
 
 class RunExists(FileExistsError):
     """The output file exists and neither --resume nor --force was given."""
+
+
+class AlreadyComplete(Exception):  # noqa: N818  (not an error: there is nothing to do)
+    """--resume of a complete run file without its checkpoint (a copy): it is left as it is."""
 
 
 # ----------------------------------------------------------------------------- configs
@@ -218,6 +227,7 @@ class Start:
     ckpt: checkpoint.Checkpoint | None = None
     notices: tuple[str, ...] = ()
     branch: dict[str, Any] | None = None  # provenance of a branch
+    complete: str = ""  # a complete run file without its checkpoint: why it is left as it is
 
 
 def _refuse_other_options(out: Path, diffs: list[str]) -> None:
@@ -278,8 +288,24 @@ def _plan(config: RunConfig, out: Path, resume: bool, force: bool,
                        "--force to start over")
     _refuse_other_options(out, config_differences(state.config or {}, config))
     resumed, kept = resumed_config(state.config or {}, config)
+    n, branched = _rows_and_branch(out)
+    if n >= resumed.episodes:
+        return Start(resumed, complete=f"{out} is complete ({n} episodes; no checkpoint "
+                     "beside it): nothing to run")
+    if n:
+        again = (f"make the branch again with --branch {branched['source']} --from-episode "
+                 f"{branched['from_episode']} --force" if branched else
+                 "--force runs it again from episode 0")
+        raise RunError(f"--resume {out}: its {n} episodes have no checkpoint "
+                       f"({checkpoint.checkpoint_path(out).name}) to continue from; {again}")
     return Start(resumed, notices=tuple(n for n in (
         f"{out} has no checkpoint yet: restarting it from episode 0", kept) if n))
+
+
+def _rows_and_branch(out: Path) -> tuple[int, dict[str, Any] | None]:
+    """The episode rows of the run file ``out`` and its branch provenance (None: not a branch)."""
+    with open_run(out) as f:
+        return len(f["episodes"]), attr_json(f, "branch")
 
 
 def _plan_branch(config: RunConfig, out: Path, force: bool, branch: Branch,

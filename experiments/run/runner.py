@@ -40,6 +40,7 @@ from experiments.run import checkpoint
 from experiments.run.poses import POSE_DT, pose_episodes, sample_poses, walls_of
 from experiments.run.progress import Progress
 from experiments.run.resume import (
+    AlreadyComplete,
     Branch,
     RunError,
     RunExists,
@@ -59,8 +60,8 @@ from robot.sim import Simulator
 from tasks import make_task
 from tasks.schedule import Schedule
 
-__all__ = ["POSE_DT", "Branch", "Interrupted", "Progress", "RunError", "RunExists",
-           "RunWriteFailed", "config_differences", "run", "same_run", "saved_config"]
+__all__ = ["POSE_DT", "AlreadyComplete", "Branch", "Interrupted", "Progress", "RunError",
+           "RunExists", "RunWriteFailed", "config_differences", "run", "same_run", "saved_config"]
 
 
 
@@ -117,8 +118,9 @@ def run(
 
     A resumed run continues with its own saved config (:func:`experiments.run.resume.plan`); a
     branch starts from ``branch.source``'s stage snapshot. Raises RunExists / RunError (bad
-    input, before any work), Interrupted (SIGINT/SIGTERM, after the checkpoint of the last
-    completed episode), RunWriteFailed (a write failed; the last checkpoint is intact)."""
+    input, before any work), AlreadyComplete (resuming a complete copy without its checkpoint:
+    nothing done), Interrupted (SIGINT/SIGTERM, after the checkpoint of the last completed
+    episode), RunWriteFailed (a write failed; the last checkpoint is intact)."""
     out = Path(out)
     if resume and force:
         raise RunError("--resume and --force conflict: resume continues a run, force restarts it")
@@ -138,6 +140,8 @@ def run(
     if notify is not None:
         for note in start.notices:
             notify(note)
+    if start.complete:  # a complete copy without its checkpoint: not touched
+        raise AlreadyComplete(start.complete)
 
     # ---- work starts here
     stop = StopRequest()

@@ -40,11 +40,13 @@ def run_status(path: Path) -> str:
     n = len(episodes)
     if why:
         return f"inconsistent: {why}; --resume rebuilds the run file from the {ckpt}"
-    if n >= configured and done == n:
+    if n >= configured and done in (n, -1):  # -1: a copy without its checkpoint
         return f"complete ({n} episodes; {ckpt})"
     if held_by_writer(path):
         return f"running: episode {n}/{configured} ({ckpt})"
     if n >= configured:
         return (f"interrupted before its final checkpoint: {n} episodes recorded, {ckpt}; "
                 f"--resume redoes episodes {done + 1}-{n}")
+    if done < 0 and n:
+        return f"interrupted at episode {n}/{configured} ({ckpt}): --resume cannot continue it"
     return f"interrupted at episode {n}/{configured} ({ckpt}); continue it with --resume"
