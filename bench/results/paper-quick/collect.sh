@@ -32,7 +32,9 @@ for f in "$RUNS"/paper-quick/maze-s?.h5 "$RUNS"/paper-quick/branches/*.h5; do
   status=$(status "$f")
   case $status in complete*) ;; *) echo "$name: $status"; continue ;; esac
   archive "$f" "$D/$name.h5" || continue
-  (cd "$REPO" && "$LSF" bench maze "$D/$name.h5" --json --out "$D/$name.json" > /dev/null) \
+  # paths relative to REPO: the JSON names its run file as the repository holds it
+  (cd "$REPO" && "$LSF" bench maze "bench/results/paper-quick/$name.h5" --json \
+    --out "bench/results/paper-quick/$name.json" > /dev/null) \
     && echo "added $D/$name.h5 .json .png"
 done
 for f in "$RUNS"/compare-crawl-quick/crawl-scratch-3dof-s?.h5; do
