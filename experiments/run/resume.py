@@ -288,15 +288,15 @@ def _plan(config: RunConfig, out: Path, resume: bool, force: bool,
                        "--force to start over")
     _refuse_other_options(out, config_differences(state.config or {}, config))
     resumed, kept = resumed_config(state.config or {}, config)
-    n, branched = _rows_and_branch(out)
-    if n >= resumed.episodes:
-        return Start(resumed, complete=f"{out} is complete ({n} episodes; no checkpoint "
+    rows, branched = _rows_and_branch(out)
+    if rows >= resumed.episodes:
+        return Start(resumed, complete=f"{out} is complete ({rows} episodes; no checkpoint "
                      "beside it): nothing to run")
-    if n:
+    if rows:
         again = (f"make the branch again with --branch {branched['source']} --from-episode "
                  f"{branched['from_episode']} --force" if branched else
                  "--force runs it again from episode 0")
-        raise RunError(f"--resume {out}: its {n} episodes have no checkpoint "
+        raise RunError(f"--resume {out}: its {rows} episodes have no checkpoint "
                        f"({checkpoint.checkpoint_path(out).name}) to continue from; {again}")
     return Start(resumed, notices=tuple(n for n in (
         f"{out} has no checkpoint yet: restarting it from episode 0", kept) if n))
