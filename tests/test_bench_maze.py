@@ -134,6 +134,24 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
     assert all(f"{k} {n}" in row for k, n in ends.items()), row
 
 
+def test_the_summary_counts_a_mixed_schedule_apart_from_the_modes(smoke_maze: Any,
+                                                                 smoke_mixed: Any,
+                                                                 tmp_path: Path) -> None:
+    """A run with the paper's remedy (--primitive-schedule mixed) learned other primitives: its
+    maze is not one more run of its mode, so the summary counts it under its own variant."""
+    assert summarize(smoke_maze.path)["maze"]["primitive_schedule"] == "sequential"
+    assert summarize(smoke_mixed.path)["maze"]["primitive_schedule"] == "mixed"
+    out = tmp_path / "summary.json"
+    res = CliRunner().invoke(cli, ["bench", "summary", str(smoke_maze.path),
+                                   str(smoke_mixed.path), "--out", str(out)])
+    assert res.exit_code == 0, res.output
+    s = json.loads(out.read_text())
+    assert [r["variant"] for r in s["runs"]] == ["learning", "learning, mixed schedule"]
+    assert sorted(s["modes"]) == ["learning", "learning, mixed schedule"]
+    assert all(m["runs"] == 1 for m in s["modes"].values())
+    assert "| learning, mixed schedule |" in out.with_suffix(".md").read_text()
+
+
 def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Path) -> None:
     """A run, a frozen branch of it and a learning branch with another durations' clamp: the
     figure has each one's goals and stuck ends per learning episode and each primitive's effect

@@ -278,6 +278,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
         "state": stage["state"],
         "episodes": stage["episodes"],
         "primitives": config_from_dict(config).maze.primitives,  # its own (or legacy) value
+        "primitive_schedule": config_from_dict(config).schedule.primitive_schedule,
         "calibration": {
             "durations": ({c["task"]: c["duration"] for c in calibration}
                           if isinstance(calibration, list) else None),

@@ -19,16 +19,20 @@ PAPER_SUCCESSES = (9, 10)
 WINDOW = 100
 
 
-def variant(mode: str, preset_name: str | None, calibration: Any) -> str:
-    """What a run's maze is counted as: its mode, and its durations' clamp where it is not its
-    preset's (``lsf run --duration-range``: a test of the clamp, not one of the four modes)."""
+def variant(mode: str, preset_name: str | None, calibration: Any,
+            schedule: str | None = "sequential") -> str:
+    """What a run's maze is counted as: its mode, its durations' clamp where it is not its
+    preset's (``lsf run --duration-range``: a test of the clamp, not one of the four modes) and
+    its primitive schedule where it is not the paper's (``--primitive-schedule mixed``, the
+    paper's remedy: other primitives, not another mode)."""
+    out = mode
     got = calibration.get("duration_range") if isinstance(calibration, dict) else None
-    if got is None:
-        return mode
     own = preset(preset_name or "paper", task="maze").maze.calibration.duration_range
-    if tuple(map(float, got)) == tuple(own):
-        return mode
-    return f"{mode}, durations {float(got[0]):g}-{float(got[1]):g} s"
+    if got is not None and tuple(map(float, got)) != tuple(own):
+        out += f", durations {float(got[0]):g}-{float(got[1]):g} s"
+    if schedule not in (None, "sequential"):
+        out += f", {schedule} schedule"
+    return out
 
 
 def _run_entry(path: Path) -> dict[str, Any]:
@@ -52,7 +56,8 @@ def _run_entry(path: Path) -> dict[str, Any]:
             "source_seed": branch.get("source_seed")},
         "mode": maze.get("primitives"),
         "variant": variant(str(maze.get("primitives")), s.get("preset"),
-                           (maze.get("calibration") or {}).get("settings")),
+                           (maze.get("calibration") or {}).get("settings"),
+                           maze.get("primitive_schedule")),
         "step_function": s["step_function"],
         "complete": s["complete"],
         "episodes": [s["episodes_done"], s["episodes_configured"]],
@@ -106,7 +111,8 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
             "stuck_ends": "the maze learning episodes the stuck rule ended, mostly flips "
                           "(lsf bench maze's stuck_ends)",
             "variant": "what the modes count: the mode, with the calibrated durations' clamp "
-                       "where it is not the preset's (lsf run --duration-range)",
+                       "where it is not the preset's (lsf run --duration-range) and the "
+                       "primitive schedule where it is not sequential (--primitive-schedule)",
             f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
                                        "that reached the goal",
         },
