@@ -25,7 +25,8 @@ from experiments.run.runfile.archive import archive_copy
 archive_copy(Path(sys.argv[1]), Path(sys.argv[2]))" "$1" "$2")
 }
 
-for f in "$RUNS"/paper-quick/maze-s?.h5 "$RUNS"/paper-quick/branches/*.h5; do
+for f in "$RUNS"/paper-quick/maze-s?.h5 "$RUNS"/paper-quick/maze-s?-mixed.h5 \
+    "$RUNS"/paper-quick/branches/*.h5; do
   [ -e "$f" ] || continue
   name=$(basename "$f" .h5)
   [ -e "$D/$name.h5" ] && continue

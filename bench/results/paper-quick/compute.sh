@@ -4,7 +4,8 @@
 # snapshot lives only on the machine that ran it) and its clamp branch (learning, durations
 # clamped to 0.2-8 s), seed 2, its frozen branch, seed 4, its frozen branch, the comparison's
 # scratch:3 run of seed 2; (B) seed 1, its four branches and its clamp branch, seed 3, its frozen
-# branch, the comparison's scratch:3 runs of seeds 0-1 (so the lanes take about as long). A lane
+# branch, the comparison's scratch:3 runs of seeds 0-1 (so the lanes take about as long). Then,
+# beyond the issues, the paper's remedy: seed 0 (A) and seed 1 (B) with the mixed schedule. A lane
 # goes on when its own run is done, so neither core waits for the other's run (seed 1's maze
 # episodes run to the 60 s time-out, seed 0's end sooner).
 # Every step is an lsf command that resumes from its checkpoint or skips a finished run, so this
@@ -17,6 +18,7 @@ set -u
 RUNS=${RUNS:-$HOME/lsf-runs}
 CODE=${CODE:-$RUNS/code}
 CLAMP=${CLAMP:-$RUNS/code-clamp}
+MIXED=${MIXED:-$RUNS/code-mixed}
 cd "$CODE" || exit 1
 LSF=.venv/bin/lsf
 P=$RUNS/paper-quick
@@ -59,11 +61,22 @@ scratch() {  # the comparison's scratch:3 crawl run of one seed (lsf compare ski
     --jobs 1 --out "$C" >> "$C/compare-s$1.log" 2>&1
 }
 
+# mixed SEED: the paper's remedy (paper §4.3, docs/maze.md §11) after the issues' compute: the
+# paper run of SEED again from episode 0 with --primitive-schedule mixed, from MIXED (32c2bcb):
+# the same seed and stream, so its rows equal the paper run's up to turn-left's first chained
+# episode (1503) and the two differ in the schedule only; resumed from its checkpoint, or started
+mixed() {
+  (cd "$MIXED" && .venv/bin/lsf run maze --resume --seed "$1" --step-function quick \
+    --preset paper --primitive-schedule mixed --out "$P/maze-s$1-mixed.h5") \
+    >> "$P/maze-s$1-mixed.log" 2>&1
+}
+
 stamp "pipeline from $(git rev-parse --short HEAD)"
 modes() { for m in learning frozen fixed reselect; do branch "$1" "$m" || return; done; }
 ( paper 0 && modes 0 && clamp 0 && paper 2 && branch 2 frozen && paper 4 \
-  && branch 4 frozen && scratch 2 && stamp "lane A complete" ) &
+  && branch 4 frozen && scratch 2 && stamp "lane A complete" && mixed 0 \
+  && stamp "lane A: mixed run of seed 0 complete" ) &
 ( paper 1 && modes 1 && clamp 1 && paper 3 && branch 3 frozen && scratch 0 && scratch 1 \
-  && stamp "lane B complete" ) &
+  && stamp "lane B complete" && mixed 1 && stamp "lane B: mixed run of seed 1 complete" ) &
 wait
 stamp "pipeline stopped (each lane says above whether it completed)"

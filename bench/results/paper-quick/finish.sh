@@ -2,7 +2,7 @@
 # The results of issues 18 and 20 from the files collect.sh brought in, each by the one command
 # the issues ask for (run from any directory; uses REPO's own lsf, which only reads the runs):
 #   summary.json/.md/.png  lsf bench summary over every run and branch here (the clamp branches
-#                          counted apart: their variant names the clamp);
+#                          and the mixed-schedule runs counted apart: their variant names them);
 #   cost.json              lsf bench cost over the five runs (CPU-hours per stage);
 #   docs/figures/paper-quick/fig4-6  lsf plot of the five runs (titles say QuickStep);
 #   bench/results/compare-crawl-quick.json/.md/.png  lsf compare crawl: fusion from these runs'
@@ -34,12 +34,14 @@ for s in 0 1; do for m in learning frozen fixed reselect; do
   branches+=("$D/maze-s$s-b3500-$m.h5"); done; done
 for s in 2 3 4; do branches+=("$D/maze-s$s-b3500-frozen.h5"); done
 
-clamps=()  # the clamp branches (compute.sh's clamp), counted apart from the modes, if here
-for f in "$D"/maze-s?-b3500-learning-d*.h5; do [ -e "$f" ] && clamps+=("$f"); done
+apart=()  # counted apart from the modes, if here: the clamp branches (compute.sh's clamp)
+for f in "$D"/maze-s?-b3500-learning-d*.h5; do [ -e "$f" ] && apart+=("$f"); done
+# the mixed-schedule runs (the paper's remedy, compute.sh's mixed), if here: counted apart too
+for f in "$D"/maze-s?-mixed.h5; do [ -e "$f" ] && apart+=("$f"); done
 
 lack=$(missing "${runs[@]}" "${branches[@]}")
 if [ -z "$lack" ]; then
-  run "$LSF" bench summary "${runs[@]}" "${branches[@]}" "${clamps[@]}" --out "$D/summary.json" \
+  run "$LSF" bench summary "${runs[@]}" "${branches[@]}" "${apart[@]}" --out "$D/summary.json" \
     && echo "made $D/summary.json .md .png .pdf"
 else
   echo "summary: waiting for$lack"

@@ -1,18 +1,20 @@
 #!/usr/bin/env bash
 # Start (or resume) the whole compute of compute.sh in the background, at the start of a session:
-# makes RUNS/code, a checkout of REPO at the runs' fixed commit with its own venv, and RUNS/code-clamp
-# (the same commit and one patch: the clamp branches' --duration-range), if they are not there (a new
-# machine), then runs compute.sh from RUNS/code, niced, logging to RUNS/pipeline.log. Does
-# nothing if the pipeline is already running. Each run resumes from its checkpoint (or, on a new
+# makes RUNS/code, a checkout of REPO at the runs' fixed commit with its own venv, RUNS/code-clamp
+# (the same commit and one patch: the clamp branches' --duration-range) and RUNS/code-mixed (the
+# mixed-schedule runs' commit), if they are not there (a new machine), then runs compute.sh from
+# RUNS/code, niced, logging to RUNS/pipeline.log. Does nothing if the pipeline is already running. Each run resumes from its checkpoint (or, on a new
 # machine, starts from scratch: the runs are deterministic, so a restart is the same run).
 # usage: start.sh [REPO]   (default /work/main; RUNS default ~/lsf-runs)
 set -eu
 RUNS=${RUNS:-$HOME/lsf-runs}
 REPO=${1:-/work/main}
-COMMIT=d2566e8  # the runs' code: every file here names it
+COMMIT=d2566e8  # the issues' runs' code: every file here names it (the mixed runs: theirs)
 CODE=$RUNS/code
 CLAMP=$RUNS/code-clamp  # d2566e8 + duration-range-d2566e8.patch: the clamp branches' code
-if pgrep -f "$RUNS/pipeline.sh|$CODE/.venv/bin/|$CLAMP/.venv/bin/" > /dev/null; then
+MIXED_COMMIT=32c2bcb  # the mixed-schedule runs' code (the paper's remedy, after the issues' runs)
+MIXED=$RUNS/code-mixed
+if pgrep -f "$RUNS/pipeline.sh|$CODE/.venv/bin/|$CLAMP/.venv/bin/|$MIXED/.venv/bin/" > /dev/null; then
   echo "the pipeline or one of its runs is running already (tail $RUNS/pipeline.log)"; exit 0
 fi
 mkdir -p "$RUNS"
@@ -27,6 +29,12 @@ if [ ! -x "$CLAMP/.venv/bin/lsf" ]; then
     && git am -q "$REPO/bench/results/paper-quick/duration-range-d2566e8.patch" \
     && make setup > "$RUNS/setup-clamp.log" 2>&1)
   echo "made $CLAMP at $(cd "$CLAMP" && git rev-parse --short HEAD) (set-up log: $RUNS/setup-clamp.log)"
+fi
+if [ ! -x "$MIXED/.venv/bin/lsf" ]; then
+  [ -d "$MIXED" ] || git clone -q "$REPO" "$MIXED"
+  (cd "$MIXED" && git checkout -q -B mixed-runs "$MIXED_COMMIT" \
+    && make setup > "$RUNS/setup-mixed.log" 2>&1)
+  echo "made $MIXED at $(cd "$MIXED" && git rev-parse --short HEAD) (set-up log: $RUNS/setup-mixed.log)"
 fi
 # the script itself from REPO, copied once: a running bash script must not change under it
 cp "$REPO/bench/results/paper-quick/compute.sh" "$RUNS/pipeline.sh"
