@@ -266,6 +266,7 @@ def _subtask_table(subtasks: np.ndarray, order: list[str], maze_start: int) -> d
 def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[str, Any],
           config: dict[str, Any], calibration: Any, window: int) -> dict[str, Any]:
     maze_cfg = config.get("maze", {})
+    own = config_from_dict(config)  # its own (or legacy) values
     goal_reward = float(maze_cfg.get("goal_reward", 10.0))
     start = stage["first_episode"]
     subtasks = subtasks[subtasks["episode"] >= start]  # not the chained episodes' segments
@@ -277,8 +278,8 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
     return {
         "state": stage["state"],
         "episodes": stage["episodes"],
-        "primitives": config_from_dict(config).maze.primitives,  # its own (or legacy) value
-        "primitive_schedule": config_from_dict(config).schedule.primitive_schedule,
+        "primitives": own.maze.primitives,
+        "primitive_schedule": own.schedule.primitive_schedule,
         "calibration": {
             "durations": ({c["task"]: c["duration"] for c in calibration}
                           if isinstance(calibration, list) else None),

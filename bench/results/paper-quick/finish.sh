@@ -34,10 +34,9 @@ for s in 0 1; do for m in learning frozen fixed reselect; do
   branches+=("$D/maze-s$s-b3500-$m.h5"); done; done
 for s in 2 3 4; do branches+=("$D/maze-s$s-b3500-frozen.h5"); done
 
-apart=()  # counted apart from the modes, if here: the clamp branches (compute.sh's clamp)
-for f in "$D"/maze-s?-b3500-learning-d*.h5; do [ -e "$f" ] && apart+=("$f"); done
-# the mixed-schedule runs (the paper's remedy, compute.sh's mixed), if here: counted apart too
-for f in "$D"/maze-s?-mixed.h5; do [ -e "$f" ] && apart+=("$f"); done
+apart=()  # counted apart from the modes, if here: compute.sh's clamp branches and mixed runs
+for f in "$D"/maze-s?-b3500-learning-d*.h5 "$D"/maze-s?-mixed.h5; do
+  [ -e "$f" ] && apart+=("$f"); done
 
 lack=$(missing "${runs[@]}" "${branches[@]}")
 if [ -z "$lack" ]; then
