@@ -265,21 +265,21 @@ def _subtask_table(subtasks: np.ndarray, order: list[str], maze_start: int) -> d
 
 def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[str, Any],
           config: dict[str, Any], calibration: Any, window: int) -> dict[str, Any]:
-    maze_cfg = config.get("maze", {})
-    own = config_from_dict(config)  # its own (or legacy) values
-    goal_reward = float(maze_cfg.get("goal_reward", 10.0))
+    maze_cfg = config.get("maze", {})  # as recorded, for the settings shown as they are
+    parsed = config_from_dict(config)  # its own (or legacy) values
+    own = parsed.maze
     start = stage["first_episode"]
     subtasks = subtasks[subtasks["episode"] >= start]  # not the chained episodes' segments
     rows = ep[(ep["episode"] >= start) & (ep["task"] == b"maze")]
-    goals = rows["return"] >= goal_reward
+    goals = rows["return"] >= own.goal_reward
     first = int(np.argmax(goals)) if np.any(goals) else None
     final = final_evaluations(evals, rule_of(config))
     tail = goals[-LAST_MAZE:]
     return {
         "state": stage["state"],
         "episodes": stage["episodes"],
-        "primitives": own.maze.primitives,
-        "primitive_schedule": own.schedule.primitive_schedule,
+        "primitives": own.primitives,
+        "primitive_schedule": parsed.schedule.primitive_schedule,
         "calibration": {
             "durations": ({c["task"]: c["duration"] for c in calibration}
                           if isinstance(calibration, list) else None),
@@ -291,9 +291,9 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
             "connection": ("each primitive B's effect per execution as a maze action, grouped by "
                            "the primitive executed before it in the same maze episode (start: B "
                            "came first)"),
-            "config_durations": dict(maze_cfg.get("subtask_durations", [])),
-            "bf_grid": maze_cfg.get("bf_grid"),
-            "time_out_s": maze_cfg.get("max_time"),
+            "config_durations": dict(own.subtask_durations),
+            "bf_grid": own.bf_grid,
+            "time_out_s": own.max_time,
         },
         "first_goal": None if first is None else {
             "episode": int(rows["episode"][first]), "maze_episode": first},
@@ -304,8 +304,7 @@ def _maze(ep: np.ndarray, evals: np.ndarray, subtasks: np.ndarray, stage: dict[s
         f"goals_last{LAST_MAZE}_learning": int(np.count_nonzero(tail)),
         "mean_duration_s": _round(_mean(rows["duration"]), 2),
         "mean_actions": _round(_mean(rows["actions"].astype(float)), 1),
-        "stuck_ends": _stuck_ends(rows, goals, subtasks, float(maze_cfg.get("max_time", 60.0)),
-                                  float(maze_cfg.get("stuck_time", 30.0))),
+        "stuck_ends": _stuck_ends(rows, goals, subtasks, own.max_time, own.stuck_time),
         "evaluations": _evaluation_points(evals, start),
         "final_evaluations": {
             "episode": final.episode,
