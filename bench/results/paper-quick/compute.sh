@@ -40,7 +40,11 @@ branch() {  # branch SEED MODE [SUFFIX OPTION...]: 500 maze episodes from maze-s
   shift 2
   if [ $# -gt 0 ]; then dir=$CLAMP; shift; fi
   local out=$B/$name.h5
-  if [ -e "$out" ] || [ -e "$out.ckpt" ]; then
+  if [ -e "$out" ] && [ ! -e "$out.ckpt" ]; then
+    # a finished branch start.sh restored from the repository (collect.sh takes only complete
+    # ones, without checkpoints): d2566e8's --resume would restart a file without one from 0
+    echo "$out: complete (restored from the repository, no checkpoint): nothing to run"
+  elif [ -e "$out" ] || [ -e "$out.ckpt" ]; then
     (cd "$dir" && .venv/bin/lsf run maze --resume --out "$out" --seed "$BSEED" \
       --step-function quick --maze-primitives "$mode" "$@")
   else

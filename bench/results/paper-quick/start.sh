@@ -4,8 +4,8 @@
 # (the same commit and one patch: the clamp branches' --duration-range) and RUNS/code-mixed (the
 # mixed-schedule runs' commit), if they are not there (a new machine), then runs compute.sh from
 # RUNS/code, niced, logging to RUNS/pipeline.log. Does nothing if the pipeline is already
-# running. Each run resumes from its checkpoint (or, on a new machine, starts from scratch: the
-# runs are deterministic, so a restart is the same run).
+# running. Each run resumes from its checkpoint; on a new machine the finished ones come back
+# from REPO and are skipped, the others start from scratch (deterministic: the same run).
 # usage: start.sh [REPO]   (default /work/main; RUNS default ~/lsf-runs)
 set -eu
 RUNS=${RUNS:-$HOME/lsf-runs}
@@ -30,6 +30,19 @@ checkout() {  # DIR BRANCH COMMIT [PATCH]: a clone of REPO at COMMIT (+ PATCH) w
 checkout "$CODE" paper-runs "$COMMIT"
 checkout "$CLAMP" clamp-runs "$COMMIT" "$REPO/bench/results/paper-quick/duration-range-d2566e8.patch"
 checkout "$MIXED" mixed-runs "$MIXED_COMMIT"
+# on a new machine, the finished runs and branches come back from REPO (collect.sh put them
+# there): each lsf command of compute.sh then skips its finished run rather than redo it
+P=$RUNS/paper-quick
+mkdir -p "$P/branches" "$RUNS/compare-crawl-quick"
+for f in "$REPO"/bench/results/paper-quick/maze-s*.h5 \
+    "$REPO"/bench/results/compare-crawl-quick/crawl-scratch-3dof-s?.h5; do
+  [ -e "$f" ] || continue
+  case $(basename "$f") in
+    *-b3500-*) to=$P/branches ;; crawl-*) to=$RUNS/compare-crawl-quick ;; *) to=$P ;;
+  esac
+  [ -e "$to/$(basename "$f")" ] || [ -e "$to/$(basename "$f").ckpt" ] \
+    || { cp "$f" "$to/" && echo "restored $to/$(basename "$f") from $REPO"; }
+done
 # the script itself from REPO, copied once: a running bash script must not change under it
 cp "$REPO/bench/results/paper-quick/compute.sh" "$RUNS/pipeline.sh"
 cd "$RUNS"
