@@ -34,15 +34,23 @@ paper() {  # paper SEED: the paper run of one seed, on one core
     --out "$P" --figures "$P/figures-s$1" >> "$P/reproduce-s$1.log" 2>&1
 }
 
+restored() {  # restored FILE: a complete run file without its checkpoint, as start.sh brings
+  # back from the repository on a new machine (collect.sh commits no checkpoint); the lsf of
+  # d2566e8 and 32c2bcb would restart such a file from episode 0 on --resume, so it is skipped
+  [ -e "$1" ] && [ ! -e "$1.ckpt" ] && "$CODE/.venv/bin/python" -c "import sys
+from pathlib import Path
+from experiments.jobs import episode_rows
+saved = episode_rows(Path(sys.argv[1]))
+sys.exit(0 if saved and saved[1] == saved[0].get('episodes') else 1)" "$1"
+}
+
 branch() {  # branch SEED MODE [SUFFIX OPTION...]: 500 maze episodes from maze-sSEED's snapshot
   # at 3500; with SUFFIX (a clamp branch), from CLAMP, with the lsf options after it
   local seed=$1 mode=$2 name=maze-s$1-b3500-$2${3:-} dir=$CODE
   shift 2
   if [ $# -gt 0 ]; then dir=$CLAMP; shift; fi
   local out=$B/$name.h5
-  if [ -e "$out" ] && [ ! -e "$out.ckpt" ]; then
-    # a finished branch start.sh restored from the repository (collect.sh takes only complete
-    # ones, without checkpoints): d2566e8's --resume would restart a file without one from 0
+  if restored "$out"; then
     echo "$out: complete (restored from the repository, no checkpoint): nothing to run"
   elif [ -e "$out" ] || [ -e "$out.ckpt" ]; then
     (cd "$dir" && .venv/bin/lsf run maze --resume --out "$out" --seed "$BSEED" \
@@ -70,6 +78,10 @@ scratch() {  # the comparison's scratch:3 crawl run of one seed (lsf compare ski
 # the same seed and stream, so its rows equal the paper run's up to turn-left's first chained
 # episode (1503) and the two differ in the schedule only; resumed from its checkpoint, or started
 mixed() {
+  if restored "$P/maze-s$1-mixed.h5"; then
+    echo "$P/maze-s$1-mixed.h5: complete (restored from the repository): nothing to run"
+    return
+  fi
   (cd "$MIXED" && .venv/bin/lsf run maze --resume --seed "$1" --step-function quick \
     --preset paper --primitive-schedule mixed --out "$P/maze-s$1-mixed.h5") \
     >> "$P/maze-s$1-mixed.log" 2>&1
