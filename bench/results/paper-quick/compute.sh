@@ -2,12 +2,15 @@
 # The compute behind these files (issues 18 and 20) on one 2-core machine, as two lanes of one
 # core each, in this order: (A) the paper run of seed 0, its four maze branches (its stage
 # snapshot lives only on the machine that ran it) and its clamp branch (learning, durations
-# clamped to 0.2-8 s), seed 2, its frozen branch, seed 4, its frozen branch, the comparison's
-# scratch:3 run of seed 2; (B) seed 1, its four branches and its clamp branch, seed 3, its frozen
-# branch, the comparison's scratch:3 runs of seeds 0-1 (so the lanes take about as long). Then,
-# beyond the issues, the paper's remedy: seed 0 (A) and seed 1 (B) with the mixed schedule. A lane
-# goes on when its own run is done, so neither core waits for the other's run (seed 1's maze
-# episodes run to the 60 s time-out, seed 0's end sooner).
+# clamped to 0.2-8 s), seed 2, its frozen branch, the comparison's scratch:3 runs of seeds 0 and
+# 2, seed 4, its frozen branch; (B) seed 1, its four branches and its clamp branch, the
+# comparison's scratch:3 run of seed 1, seed 3, its frozen branch. Then, beyond the issues, the
+# paper's remedy: seed 0 (A) and seed 1 (B) with the mixed schedule. A lane goes on when its own
+# run is done, so neither core waits for the other's run (seed 1's maze episodes run to the 60 s
+# time-out, seed 0's end sooner). The scratch runs (~2 h each) come before seeds 3 and 4 (~6 h
+# each): since 2026-12-24 the machine has been replaced between sessions (180 min), which loses
+# a run that has not finished; a scratch run finishes within one session, a paper run needs the
+# machine to stay for two or three.
 # Every step is an lsf command that resumes from its checkpoint or skips a finished run, so this
 # script is idempotent: rerun it at the start of every session (it stops with the session).
 # Everything runs from a fixed checkout and its venv (d2566e8 for these files; CODE), whose
@@ -89,10 +92,10 @@ mixed() {
 
 stamp "pipeline from $(git rev-parse --short HEAD)"
 modes() { for m in learning frozen fixed reselect; do branch "$1" "$m" || return; done; }
-( paper 0 && modes 0 && clamp 0 && paper 2 && branch 2 frozen && paper 4 \
-  && branch 4 frozen && scratch 2 && stamp "lane A complete" && mixed 0 \
+( paper 0 && modes 0 && clamp 0 && paper 2 && branch 2 frozen && scratch 0 && scratch 2 \
+  && paper 4 && branch 4 frozen && stamp "lane A complete" && mixed 0 \
   && stamp "lane A: mixed run of seed 0 complete" ) &
-( paper 1 && modes 1 && clamp 1 && paper 3 && branch 3 frozen && scratch 0 && scratch 1 \
+( paper 1 && modes 1 && clamp 1 && scratch 1 && paper 3 && branch 3 frozen \
   && stamp "lane B complete" && mixed 1 && stamp "lane B: mixed run of seed 1 complete" ) &
 wait
 stamp "pipeline stopped (each lane says above whether it completed)"
