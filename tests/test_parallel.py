@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import re
 import socket
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -128,9 +129,12 @@ def test_bad_arguments_raise_before_any_run(tmp_path: Path) -> None:
 
 
 # ----------------------------------------------------------------------------- success
-def _maze_run(path: Path, maze_returns: list[float], crawl: int = 3) -> Path:
-    config = {"episodes": crawl + len(maze_returns), "maze": {"goal_reward": 10.0}}
-    with Recorder.create(path, config, command="test") as rec:
+def _maze_run(path: Path, maze_returns: list[float], crawl: int = 3,
+              goal_reward: float = 10.0) -> Path:
+    stages = (("crawl", crawl), *((("maze", len(maze_returns)),) if maze_returns else ()))
+    config = replace(preset("smoke", "maze"), stages=stages, episodes=sum(n for _, n in stages))
+    config = replace(config, maze=replace(config.maze, goal_reward=goal_reward))
+    with Recorder.create(path, config.to_dict(), command="test") as rec:
         for ep in range(crawl):
             rec.append("episodes", {"episode": ep, "task": "crawl", "return": 50.0})
         for k, ret in enumerate(maze_returns):
@@ -152,6 +156,8 @@ def test_success_count_looks_at_the_last_maze_episodes(tmp_path: Path) -> None:
     assert "no maze episodes" in lines[2]
     assert maze_success(often) == MazeSuccess(often, 3, 3, 2)
     assert success_count([early], last=61, echo=None) == 1
+    own = _maze_run(tmp_path / "own.h5", [5.0, 0.0], goal_reward=5.0)  # judged by its own goal
+    assert maze_success(own) == MazeSuccess(own, 2, 2, 1)
     with pytest.raises(ValueError, match="last"):
         success_count([late], last=0)
 

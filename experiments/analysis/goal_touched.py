@@ -34,11 +34,12 @@ def maze_success(path: Path, last: int = LAST_MAZE) -> MazeSuccess:
     """The goal count of ``path``'s last ``last`` maze episodes (the maze's return is its goal
     reward, 10, at the goal and 0 otherwise)."""
     from experiments.analysis.plots import load_run
+    from experiments.config import config_from_dict
 
     if last < 1:
         raise ValueError(f"last={last} must be at least 1")
     run = load_run(Path(path))
-    goal_reward = float(run.config.get("maze", {}).get("goal_reward", 10.0))
+    goal_reward = config_from_dict(run.config).maze.goal_reward  # its own (or legacy) value
     returns = run.episodes["return"][run.tasks == "maze"]
     tail = returns[-last:]
     goals = int(np.count_nonzero(tail >= goal_reward))
