@@ -178,11 +178,12 @@ def test_the_summary_draws_the_maze_stage_by_mode(smoke_maze: Any, tmp_path: Pat
     assert [r["mode"] for r in s["runs"]] == ["learning", "frozen", "learning"]
     assert [r["variant"] for r in s["runs"]] == ["learning", "frozen",
                                                  "learning, durations 0.05-0.1 s"]
+    # the run's own maze stage (the paper's experiment) is counted apart from the branches
     assert {k: m["runs"] for k, m in s["modes"].items()} == {
-        "learning": 1, "frozen": 1, "learning, durations 0.05-0.1 s": 1}
+        "learning": 1, "frozen, branch": 1, "learning, durations 0.05-0.1 s, branch": 1}
     # a branch is counted by its source's seed (0), not its own (3)
     assert {k: m["seeds"] for k, m in s["modes"].items()} == {
-        "learning": [0], "frozen": [0], "learning, durations 0.05-0.1 s": [0]}
+        "learning": [0], "frozen, branch": [0], "learning, durations 0.05-0.1 s, branch": [0]}
     assert "| clamp.h5 | learning, durations 0.05-0.1 s |" in out.with_suffix(".md").read_text()
     fig = make_modes_figure(s["runs"])
     lines = {line.get_gid(): line for ax in fig.axes for line in ax.get_lines()}

@@ -1,6 +1,7 @@
 """The paper runs' result in one file (issue 18 §4): per run and branch its maze success, first
 goal, goal rate and primitives' figures (from :func:`experiments.bench.maze.summarize`), and per
-mode of the primitives in the maze the successes over the runs it has, beside the paper's 9/10.
+mode of the primitives in the maze the successes over the runs it has, the runs' own maze stages
+(the paper's experiment, beside its 9/10) apart from the branches.
 """
 
 from __future__ import annotations
@@ -33,6 +34,13 @@ def variant(mode: str, preset_name: str | None, calibration: Any,
     if schedule not in (None, "sequential"):
         out += f", {schedule} schedule"
     return out
+
+
+def group(run: dict[str, Any]) -> str:
+    """The modes table's row of a run entry: its variant, marked ", branch" for a branch's maze
+    (a replicate from a stage snapshot with a new stream), so that the runs' own maze stages,
+    the paper's experiment, are counted apart from the branches of the same mode."""
+    return run["variant"] + (", branch" if run["branch"] else "")
 
 
 def _run_entry(path: Path) -> dict[str, Any]:
@@ -84,7 +92,7 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
     runs = [_run_entry(Path(p)) for p in paths]
     modes: dict[str, dict[str, Any]] = {}
     for r in runs:
-        m = modes.setdefault(r["variant"], {"runs": 0, "successes": 0, "seeds": [],
+        m = modes.setdefault(group(r), {"runs": 0, "successes": 0, "seeds": [],
                                               "not_final": []})
         if r["complete"] and r["final"]:
             m["runs"] += 1
@@ -101,6 +109,9 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
         "definitions": {
             "maze_success": "the goal in at least half of the run's final greedy evaluations "
                             "(experiments.analysis.maze_success; its own rule)",
+            "modes": "per row, the complete runs counted: a variant (below), with \", branch\" "
+                     "for branches, so that the runs' own maze stages (the paper's "
+                     "experiment) are not counted with the branches of their mode",
             "mode": "maze.primitives of the run's maze stage: learning (the paper's), frozen, "
                     "fixed, reselect (docs/maze.md §8a)",
             "seeds": "per mode, the seed of each run whose primitives the maze used (a "
@@ -139,11 +150,13 @@ def markdown(summary: dict[str, Any]) -> str:
     """The summary as a Markdown page: the modes' counts, then one row per run."""
     p = summary["paper"]
     lines = ["# Paper runs: maze success", "", f"Made by `{summary['command']}` on "
-             f"{summary['summarized']}.", "", "| mode | successes | runs (source seeds) | paper |",
+             f"{summary['summarized']}.", "",
+             "| mode (branch: from a run's snapshot) | successes | runs (source seeds) | paper |",
              "| --- | --- | --- | --- |"]
-    for mode, m in summary["modes"].items():
-        lines.append(f"| {mode} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
-                     f") | {p['successes']}/{p['runs']} (learning) |")
+    for row, m in summary["modes"].items():
+        paper = f"{p['successes']}/{p['runs']}" if row == "learning" else "-"
+        lines.append(f"| {row} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
+                     f") | {paper} |")
     lines += ["", "| run | mode | episodes | maze success | goals | final ends | first goal "
               f"(maze ep.) | goal rate last {WINDOW} | stuck (learning; most after) |",
               "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
