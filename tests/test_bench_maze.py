@@ -15,6 +15,7 @@ import numpy as np
 from click.testing import CliRunner
 
 from experiments.bench.maze import summarize
+from experiments.bench.paper_summary import best_point
 from experiments.run.runfile import open_run, read_table
 from lsf_cli.main import cli
 
@@ -125,6 +126,11 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
     ends = collections.Counter(final["end"].astype(str))
     assert run["final_ends"] == dict(ends) and sum(ends.values()) == len(final)
     assert run["stuck_ends"] == summarize(smoke_maze.path)["maze"]["stuck_ends"]
+    # every evaluation point on the way, the final one last, and the best of them in the row
+    points = [(int(np.count_nonzero(evals[evals["episode"] == ep]["goal"])),
+               int(np.count_nonzero(evals["episode"] == ep))) for ep in np.unique(evals["episode"])]
+    assert [(g, n) for _, g, n in run["greedy_points"]] == points
+    assert run["greedy_points"][-1][1:] == [run["goals"], run["of"]]
     assert s["modes"] == {"learning": {"runs": 1, "successes": int(run["maze_success"]),
                                        "seeds": [0], "not_final": []}}
     assert s["paper"] == {"successes": 9, "runs": 10} and "lsf bench summary" in s["command"]
@@ -132,6 +138,15 @@ def test_the_summary_counts_each_mode_from_the_runs(smoke_maze, tmp_path: Path) 
     assert "| learning |" in md
     row = next(line for line in md.splitlines() if line.startswith(f"| {smoke_maze.path.name} |"))
     assert all(f"{k} {n}" in row for k, n in ends.items()), row
+    assert f"| {best_point(run['greedy_points'])} |" in row
+
+
+def test_the_best_greedy_point_is_the_earliest_of_the_highest_share() -> None:
+    """Seed 3's maze found the path at maze episode 175 (3 of 3) and lost it (0 of 10 at 500):
+    the summary's row names the point, by share of its evaluations, not by count."""
+    assert best_point([[25, 0, 3], [175, 3, 3], [400, 3, 3], [500, 5, 10]]) == "175: 3/3"
+    assert best_point([[25, 2, 3], [500, 6, 10]]) == "25: 2/3"
+    assert best_point([[25, 0, 3], [500, 0, 10]]) == best_point([]) == "-"
 
 
 def test_the_summary_counts_a_mixed_schedule_apart_from_the_modes(smoke_maze: Any,

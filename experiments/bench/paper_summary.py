@@ -77,6 +77,8 @@ def _run_entry(path: Path) -> dict[str, Any]:
                             if pt["episode"] == final.get("episode")), None),
         "stuck_ends": maze.get("stuck_ends"),
         "first_goal_maze_episode": (maze.get("first_goal") or {}).get("maze_episode"),
+        "greedy_points": [[pt["maze_episode"], pt["goals"], pt["of"]]
+                          for pt in maze.get("evaluations", [])],
         f"goal_rate_last{WINDOW}": maze.get(f"goal_rate_last{WINDOW}_learning"),
         "calibrated_durations_s": (maze.get("calibration") or {}).get("durations"),
         "stages": stages,
@@ -124,6 +126,8 @@ def summarize_runs(paths: Sequence[Path], command: str = "") -> dict[str, Any]:
             "variant": "what the modes count: the mode, with the calibrated durations' clamp "
                        "where it is not the preset's (lsf run --duration-range) and the "
                        "primitive schedule where it is not sequential (--primitive-schedule)",
+            "greedy_points": "every evaluation point of the maze stage: [maze episode, goals, "
+                             "evaluations] (a policy can find the path on the way and lose it)",
             f"goal_rate_last{WINDOW}": f"share of the last {WINDOW} maze learning episodes "
                                        "that reached the goal",
         },
@@ -146,6 +150,12 @@ def stuck(stuck_ends: dict[str, Any] | None) -> str:
     return f"{stuck_ends['episodes']} ({stuck_ends['share']}{top})"
 
 
+def best_point(points: list[list[int]] | None) -> str:
+    """A row's best evaluation point on the way, the earliest of the best: "175: 3/3"."""
+    best = max(points or [], key=lambda p: (p[1] / p[2] if p[2] else 0.0, -p[0]), default=None)
+    return f"{best[0]}: {best[1]}/{best[2]}" if best and best[1] else "-"
+
+
 def markdown(summary: dict[str, Any]) -> str:
     """The summary as a Markdown page: the modes' counts, then one row per run."""
     p = summary["paper"]
@@ -158,13 +168,17 @@ def markdown(summary: dict[str, Any]) -> str:
         lines.append(f"| {row} | {m['successes']} | {m['runs']} ({', '.join(map(str, m['seeds']))}"
                      f") | {paper} |")
     lines += ["", "| run | mode | episodes | maze success | goals | final ends | first goal "
-              f"(maze ep.) | goal rate last {WINDOW} | stuck (learning; most after) |",
-              "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
+              f"(maze ep.) | best greedy point (maze ep.: goals) | goal rate last {WINDOW} | "
+              "stuck (learning; most after) |",
+              "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in summary["runs"]:
         verdict = ("yes" if r["maze_success"] else "no") if r["final"] else "not final"
+        first = r["first_goal_maze_episode"]
         lines.append(f"| {Path(r['run_file']).name} | {r['variant']} | {r['episodes'][0]}/"
                      f"{r['episodes'][1]} | {verdict} | {r['goals']} of {r['of']} | "
                      f"{ends(r['final_ends'])} | "
-                     f"{r['first_goal_maze_episode']} | {r[f'goal_rate_last{WINDOW}']} | "
+                     f"{'-' if first is None else first} | "
+                     f"{best_point(r['greedy_points'])} | "
+                     f"{r[f'goal_rate_last{WINDOW}']} | "
                      f"{stuck(r['stuck_ends'])} |")
     return "\n".join(lines) + "\n"
