@@ -129,6 +129,7 @@ def test_lsf_reproduce_native_says_so_once_and_its_runs_record_it(tmp_path: Path
 
 
 # ----------------------------------------------------------------------------- in effect
+NATIVE = "native"  # the OpenBLAS core an unpinned process picks on this machine
 def child_fingerprint(env: dict[str, str], first: str = "import lsf_cli; ") -> dict[str, Any]:
     """The fingerprint of a fresh Python that imports ``first`` (ImportWarnings are errors:
     numpy warns so of a CPU feature name it does not know)."""
@@ -156,10 +157,10 @@ def test_the_pinning_takes_effect_in_both_openblas_libraries_and_numpy() -> None
 @pytest.mark.parametrize("env, first, cores, exp, why", [
     ({"OPENBLAS_CORETYPE": "Sandybridge"}, "import lsf_cli; ", "Sandybridge", None,
      "OPENBLAS_CORETYPE=Sandybridge (kept)"),
-    ({"NPY_DISABLE_CPU_FEATURES": "X86_V3"}, "import lsf_cli; ", "Haswell", "baseline(X86_V2)",
+    ({"NPY_DISABLE_CPU_FEATURES": "X86_V3"}, "import lsf_cli; ", NATIVE, "baseline(X86_V2)",
      "NPY_DISABLE_CPU_FEATURES=X86_V3 (kept)"),
     ({"LSF_ARITHMETIC": "native"}, "import lsf_cli; ", None, None, "LSF_ARITHMETIC=native"),
-    ({"OPENBLAS_NUM_THREADS": "2"}, "import lsf_cli; ", "Haswell", None,
+    ({"OPENBLAS_NUM_THREADS": "2"}, "import lsf_cli; ", NATIVE, None,
      "OPENBLAS_NUM_THREADS=2 (kept)"),
     ({}, "import numpy, lsf_cli; ", None, None, "numpy was loaded before"),
 ])
@@ -167,11 +168,14 @@ def test_the_fingerprint_reads_what_the_libraries_run(env: dict[str, str], first
                                                       cores: str | None, exp: str | None,
                                                       why: str) -> None:
     """Unpinned processes say why, and their fingerprint shows the core each OpenBLAS really
-    runs and numpy's real dispatch (a forced Sandybridge, numpy held to its baseline)."""
+    runs and numpy's real dispatch (a forced Sandybridge, numpy held to its baseline; a kept
+    variable leaves OpenBLAS the core it picks here itself: SkylakeX on an AVX-512 machine)."""
     if reason := can_pin():
         pytest.skip(f"pinning is impossible here: {reason}")
     fp = child_fingerprint(clean_env(**env), first)
     assert not fp["pinned"] and why in fp["pinning"]
+    if cores == NATIVE:
+        cores = child_fingerprint(clean_env(LSF_ARITHMETIC="native"))["blas"]["numpy"]["corename"]
     if cores is not None:
         assert {v["corename"] for v in fp["blas"].values()} == {cores}
     if exp is not None:
