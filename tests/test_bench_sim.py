@@ -13,6 +13,7 @@ from click.testing import CliRunner
 from experiments.bench import scenarios as bench_scenarios
 from experiments.bench import sim as bs
 from experiments.bench.c_driver import Inputs
+from experiments.run.runfile.arithmetic import fingerprint
 from lsf_cli.main import cli
 from robot.model import HUMANOID
 
@@ -86,6 +87,7 @@ def test_run_benchmark_json_shape() -> None:
     for key in ("command", "date", "git_commit", "ode_version", "seconds", "repeats", "nproc"):
         assert key in meta
     assert meta["command"] == "test" and meta["seconds"] == 0.1 and meta["repeats"] == 1
+    assert meta["arithmetic"] == fingerprint()  # the kernels the timings ran on
 
 
 def test_cli_rejects_bad_arguments_in_one_line() -> None:

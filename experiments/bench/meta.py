@@ -1,4 +1,5 @@
-"""What a benchmark's JSON records about its host and build: command, commit, versions, CPU."""
+"""What a benchmark's JSON records about its host and build: command, commit, versions, CPU,
+and the arithmetic it measured (the BLAS kernels and SIMD paths: pinned or native)."""
 
 from __future__ import annotations
 
@@ -14,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.bench.c_driver import C_BINARY, compile_command
+from experiments.run.runfile.arithmetic import fingerprint
 
 REPO = Path(__file__).resolve().parents[2]  # the checkout (experiments/bench/ is two below)
 
@@ -55,4 +57,5 @@ def metadata(command: str | None) -> dict:
         "cpu_model": _cpu_model(),
         "machine": platform.machine(),
         "loadavg_start": list(os.getloadavg()),
+        "arithmetic": fingerprint(),  # lsf/arithmetic.py: what the timings ran on
     }
