@@ -1,9 +1,10 @@
 #!/usr/bin/env bash
 # What the pinned arithmetic (lsf/arithmetic.py) costs on this machine: `lsf bench episode`
 # (QuickStep, compiled loop, its three fixed-seed episodes) PAIRS times pinned and PAIRS times
-# with LSF_ARITHMETIC=native (OPENBLAS_CORETYPE unset), interleaved, the order swapped every pair (the host is noisy);
-# each JSON's meta.arithmetic says which kernels it ran. Writes OUT: per episode the fastest
-# learner and CPU seconds of each and their ratio, native over pinned, with the returns.
+# with LSF_ARITHMETIC=native (OPENBLAS_CORETYPE unset), interleaved, the order swapped every
+# pair (the host is noisy); each JSON's meta.arithmetic says which kernels it ran. Writes OUT:
+# per episode the fastest learner and CPU seconds of each and their ratio, native over pinned,
+# with the returns.
 # Meaningful on an AVX-512 machine only: elsewhere pinned and native are the same kernels.
 # usage: bench/arithmetic-cost.sh [PAIRS] [OUT]   (default 8, bench/results/arithmetic-cost.json)
 set -eu

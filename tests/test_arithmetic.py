@@ -130,6 +130,8 @@ def test_lsf_reproduce_native_says_so_once_and_its_runs_record_it(tmp_path: Path
 
 # ----------------------------------------------------------------------------- in effect
 NATIVE = "native"  # the OpenBLAS core an unpinned process picks on this machine
+
+
 def child_fingerprint(env: dict[str, str], first: str = "import lsf_cli; ") -> dict[str, Any]:
     """The fingerprint of a fresh Python that imports ``first`` (ImportWarnings are errors:
     numpy warns so of a CPU feature name it does not know)."""
